@@ -1,0 +1,43 @@
+# npr-mi: `make demo` and `make test` bootstrap everything they need (idempotent).
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export DRJIT_CACHE_DIR ?= $(HOME)/.drjit
+PYTEST_ARGS ?= -n 2
+
+.PHONY: demo test setup llvm bench clean
+
+setup: llvm $(STAMP)
+
+# Dr.Jit 1.5 aborts with LLVM < 16 ("Cannot select ... fminimum"); install LLVM 19 where needed.
+llvm:
+	@if ls /usr/lib/*/libLLVM-19.so* /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || [ -n "$$DRJIT_LIBLLVM_PATH" ]; then \
+	  true; \
+	elif command -v apt-get >/dev/null 2>&1; then \
+	  echo "installing libllvm19 (Dr.Jit needs LLVM >= 16)"; \
+	  SUDO=; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libllvm19 >/dev/null; \
+	else \
+	  echo "warning: no apt-get; make sure Dr.Jit finds LLVM >= 16 (set DRJIT_LIBLLVM_PATH)"; \
+	fi
+
+$(STAMP): pyproject.toml
+	@[ -x $(VPY) ] || $(PY) -m venv $(VENV)
+	$(VPY) -m pip install -q --upgrade pip
+	$(VPY) -m pip install -q -e '.[dev]'
+	$(VPY) -c "import drjit as dr; v = dr.detail.llvm_version(); assert v[0] >= 16, f'Dr.Jit loaded LLVM {v}; need >= 16'"
+	@touch $(STAMP)
+
+demo: setup
+	$(VENV)/bin/npr-mi demo --out out/demo
+
+test: setup
+	$(VPY) -m pytest $(PYTEST_ARGS)
+
+bench: setup
+	for b in benchmarks/*.py; do $(VPY) $$b || exit 1; done
+
+clean:
+	rm -rf out .pytest_cache

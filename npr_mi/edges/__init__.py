@@ -1,0 +1,1 @@
+"""npr_mi.edges"""
