@@ -1,0 +1,98 @@
+"""Mesh export: marching cubes on the density grid, vertex colours from the albedo grid."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..utils import atomic_path
+from .grid import Field
+
+
+def auto_level(sigma: np.ndarray) -> float:
+    """The iso-level used by ``level="auto"``: half the 99th percentile of σ.
+
+    Fitted and voxelised fields saturate inside the object, so half the
+    interior density marks the middle of the transition shell (the surface of
+    a logistic shell, see :func:`npr_mi.field.voxelize.density_from_sdf`).
+    The percentile ignores isolated outlier voxels.
+    """
+    s = np.nan_to_num(np.asarray(sigma, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    s = np.clip(s, 0.0, None)
+    hi = float(np.percentile(s, 99.0))
+    if hi <= 0.0:
+        raise ValueError("level: the density grid is empty (all σ <= 0); give an explicit --level")
+    return 0.5 * hi
+
+
+def field_mesh(field: Field, level: float | str = "auto") -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Extract the iso-surface ``σ = level`` of a field.
+
+    Parameters
+    ----------
+    field : Field
+    level : float or "auto"
+        Density iso-level (world-unit density); ``"auto"`` uses :func:`auto_level`.
+
+    Returns
+    -------
+    vertices : (V, 3) float64 array
+        World-space positions.
+    faces : (F, 3) int array
+        Triangles, counter-clockwise seen from outside (normals point to lower σ).
+    colors : (V, 3) float32 array
+        Linear albedo at the vertices.
+    level : float
+        The iso-level used.
+    """
+    from skimage.measure import marching_cubes
+
+    sigma = np.nan_to_num(field.sigma.astype(np.float64), nan=0.0, posinf=np.finfo(np.float32).max)
+    lvl = auto_level(sigma) if level == "auto" else float(level)
+    if not np.isfinite(lvl) or lvl <= 0:
+        raise ValueError(f"level: must be 'auto' or a positive density, got {level!r}")
+    if not (sigma.min() < lvl < sigma.max()) and not (sigma.max() > lvl):
+        raise ValueError(f"level: {lvl:g} is outside the density range "
+                         f"[{sigma.min():g}, {sigma.max():g}]: the surface would be empty")
+    # pad with empty space so surfaces touching the box are closed
+    padded = np.pad(sigma, 1, mode="constant", constant_values=0.0)
+    verts_zyx, faces, _, _ = marching_cubes(padded, level=lvl, allow_degenerate=False)
+    idx_xyz = verts_zyx[:, ::-1] - 1.0  # back to unpadded voxel indices, (x, y, z)
+    verts = field.bbox_min + (idx_xyz + 0.5) * field.voxel_size
+    # gradient_direction="descent" (skimage's default) orients faces outwards, towards lower σ
+    faces = faces.astype(np.int64)
+    colors = _albedo_at(field, verts)
+    return verts, faces, colors, lvl
+
+
+def _albedo_at(field: Field, pts: np.ndarray) -> np.ndarray:
+    import drjit as dr
+    import mitsuba as mi
+
+    if field.albedo is None or len(pts) == 0:
+        return np.full((len(pts), 3), 0.8, np.float32)
+    p = mi.Point3f(*[mi.Float(np.ascontiguousarray(pts[:, i], dtype=np.float32)) for i in range(3)])
+    c = field.eval_albedo(p)
+    dr.eval(c)
+    return np.stack([np.asarray(c[i]) for i in range(3)], axis=-1).astype(np.float32)
+
+
+def export_mesh(field: Field, path, level: float | str = "auto") -> dict:
+    """Write the field's iso-surface as a PLY (or OBJ/GLB, by extension) with sRGB vertex colours.
+
+    Written atomically.  Returns a summary ``{"vertices", "faces", "level", "path"}``.
+    """
+    import colour
+    import trimesh
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in (".ply", ".obj", ".glb", ".off", ".stl"):
+        raise ValueError(f"{path}: unsupported mesh format {ext!r} (use .ply, .obj, .glb, .off or .stl)")
+    v, f, c, lvl = field_mesh(field, level)
+    srgb = np.clip(colour.cctf_encoding(np.clip(c, 0.0, 1.0), function="sRGB"), 0.0, 1.0)
+    rgba = np.concatenate([np.round(srgb * 255), np.full((len(v), 1), 255)], axis=1).astype(np.uint8)
+    mesh = trimesh.Trimesh(vertices=v, faces=f, vertex_colors=rgba, process=False)
+    with atomic_path(path) as tmp:
+        mesh.export(str(tmp), file_type=ext[1:])
+    return {"vertices": int(len(v)), "faces": int(len(f)), "level": float(lvl), "path": str(path)}
