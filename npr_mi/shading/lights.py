@@ -1,0 +1,195 @@
+"""The one light of an NPR style: point, directional, or a headlight that follows the camera.
+
+NPR styles are evaluated for a single light and without physical fall-off,
+cosine or shadow terms: a light only supplies the unit direction L from a
+surface point towards it.  Its intensity is not used (a pixel equals the
+style's formula).
+
+Spellings (the ``--light`` option, the ``light`` parameter of the ``npr``
+integrator, :func:`parse_light`):
+
+* ``point:x,y,z`` — a point light at (x, y, z): L = (p_light − p)/|p_light − p|;
+* ``dir:x,y,z`` (or ``directional:x,y,z``) — a directional light whose light
+  *travels* along (x, y, z), as Mitsuba's ``directional`` emitter: L = −d/|d|
+  (``dir:0,-1,0`` lights the scene from above);
+* ``headlight`` — a light at the eye: L = V.
+
+Lights also come from a scene's Mitsuba emitters (:func:`light_from_emitter`,
+:func:`light_from_scene`): ``point`` and ``spot`` become point lights at their
+position, ``directional`` a directional light.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .formulas import safe_normalize
+
+KINDS = ("point", "directional", "headlight")
+_SPELLING = "expected point:x,y,z, dir:x,y,z or headlight"
+
+
+@dataclass(frozen=True)
+class Light:
+    """A single NPR light.
+
+    Parameters
+    ----------
+    kind : {'point', 'directional', 'headlight'}
+    vector : (3,) tuple of float, optional
+        The position of a point light, or the direction in which a
+        directional light travels (normalised here); ``None`` for a headlight.
+    """
+
+    kind: str = "headlight"
+    vector: tuple | None = None
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"light: unknown kind {self.kind!r} ({_SPELLING})")
+        if self.kind == "headlight":
+            object.__setattr__(self, "vector", None)
+            return
+        if self.vector is None:
+            raise ValueError(f"light: a {self.kind} light needs a vector x,y,z")
+        v = np.asarray(self.vector, dtype=np.float64).reshape(-1)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"light: expected three finite numbers, got {self.vector!r}")
+        if self.kind == "directional":
+            n = float(np.linalg.norm(v))
+            if n < 1e-12:
+                raise ValueError("light: the direction of a directional light must not be zero")
+            v = v / n
+        object.__setattr__(self, "vector", tuple(float(x) for x in v))
+
+    # --- spelling ----------------------------------------------------------
+    def spec(self) -> str:
+        """The ``--light`` spelling of this light (round-trips through :func:`parse_light`)."""
+        if self.kind == "headlight":
+            return "headlight"
+        tag = "point" if self.kind == "point" else "dir"
+        return f"{tag}:" + ",".join(f"{x:.9g}" for x in self.vector)
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "vector": None if self.vector is None else list(self.vector)}
+
+    # --- Dr.Jit --------------------------------------------------------------
+    def jit_vector(self):
+        """The light's vector as an opaque ``mi.Vector3f`` (new values reuse kernels)."""
+        return mi.Vector3f(*(dr.opaque(mi.Float, x) for x in self.vector))
+
+    def to_light(self, p, v, vector=None):
+        """L, the unit direction from points ``p`` towards the light.
+
+        Parameters
+        ----------
+        p : mi.Point3f
+            Surface points (world space).
+        v : mi.Vector3f
+            Unit directions from the points towards the viewer (the headlight's
+            L, and the fallback of a point light that sits on the surface).
+        vector : mi.Vector3f, optional
+            A precomputed :meth:`jit_vector` (to share one opaque value).
+        """
+        if self.kind == "headlight":
+            return mi.Vector3f(v)
+        vec = self.jit_vector() if vector is None else vector
+        if self.kind == "point":
+            return safe_normalize(mi.Vector3f(vec - p), mi.Vector3f(v))
+        return dr.zeros(mi.Vector3f, dr.width(v)) - vec
+
+
+HEADLIGHT = Light("headlight")
+
+
+def parse_light(spec) -> Light:
+    """A :class:`Light` from its spelling ``point:x,y,z``, ``dir:x,y,z`` or ``headlight``.
+
+    A :class:`Light` is returned unchanged; ``None`` gives the headlight.
+    Raises ``ValueError`` naming ``light`` for anything else.
+    """
+    if spec is None:
+        return HEADLIGHT
+    if isinstance(spec, Light):
+        return spec
+    if not isinstance(spec, str):
+        raise ValueError(f"light: expected a string ({_SPELLING}), got {type(spec).__name__}")
+    s = spec.strip()
+    kind, _, rest = s.partition(":")
+    kind = kind.strip().lower()
+    if kind == "headlight":
+        if rest.strip():
+            raise ValueError(f"light: 'headlight' takes no coordinates, got {spec!r}")
+        return HEADLIGHT
+    kinds = {"point": "point", "dir": "directional", "directional": "directional"}
+    if kind not in kinds:
+        raise ValueError(f"light: unknown kind {kind!r} in {spec!r} ({_SPELLING})")
+    parts = [x for x in rest.replace(" ", "").split(",") if x != ""] if rest else []
+    if len(parts) != 3:
+        raise ValueError(f"light: expected {kind}:x,y,z with three numbers, got {spec!r}")
+    try:
+        vec = tuple(float(x) for x in parts)
+    except ValueError:
+        raise ValueError(f"light: expected {kind}:x,y,z with three numbers, got {spec!r}") from None
+    if not all(math.isfinite(x) for x in vec):
+        raise ValueError(f"light: coordinates must be finite, got {spec!r}")
+    return Light(kinds[kind], vec)
+
+
+def _scalar3(value) -> tuple:
+    a = np.array(value, dtype=np.float64).reshape(-1)
+    return tuple(float(x) for x in a[:3])
+
+
+def light_from_emitter(emitter) -> Light:
+    """The NPR light of a Mitsuba emitter (``point``, ``spot`` or ``directional``).
+
+    Raises ``ValueError`` naming the emitter's class for any other emitter.
+    """
+    name = emitter.class_name()
+    params = mi.traverse(emitter)
+    if name == "PointLight":
+        return Light("point", _scalar3(params["position"]))
+    if name in ("SpotLight", "DirectionalEmitter"):
+        m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+        if name == "SpotLight":
+            return Light("point", tuple(m[:3, 3]))
+        return Light("directional", tuple(m[:3, 2]))
+    raise ValueError(f"light: emitter {name} is not a point, spot or directional light")
+
+
+def light_from_scene(scene, default: Light | None = HEADLIGHT) -> Light | None:
+    """The first point, spot or directional emitter of ``scene`` as a :class:`Light`.
+
+    Other emitters (area lights, environment maps) are skipped; without a
+    usable emitter ``default`` is returned.
+    """
+    for e in scene.emitters():
+        try:
+            return light_from_emitter(e)
+        except ValueError:
+            continue
+    return default
+
+
+def light_from_props(props) -> Light | None:
+    """A light from plugin properties, or ``None`` when none is given.
+
+    Accepts ``<string name="light" value="point:1,2,3"/>`` (the ``--light``
+    spelling), or ``<point name="light_position" .../>`` /
+    ``<vector name="light_direction" .../>``.
+    """
+    given = [k for k in ("light", "light_position", "light_direction") if k in props]
+    if len(given) > 1:
+        raise ValueError(f"light: give only one of {', '.join(given)}")
+    if not given:
+        return None
+    key = given[0]
+    if key == "light":
+        return parse_light(props["light"])
+    vec = _scalar3(props[key])
+    return Light("point" if key == "light_position" else "directional", vec)
