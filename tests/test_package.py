@@ -13,13 +13,20 @@ def test_default_variant_is_llvm_ad_rgb():
     assert mi.variant() == "llvm_ad_rgb"
 
 
-def test_every_plugin_module_registers_a_plugin():
-    # every module in plugins/ must register something Mitsuba can load by name
+def test_every_plugin_module_documents_its_parameters():
+    # one plugin per file, each with Mitsuba's parameter table in its class docstring
     names = plugins.plugin_modules()
+    assert {"blinn_phong", "gooch", "toon", "specular_only", "npr", "field_aov"} <= set(names)
     for name in names:
         mod = sys.modules[f"plugins.{name}"]
-        assert mod.__doc__ and "Parameters" in mod.__doc__ or any(
-            "Parameter" in (getattr(v, "__doc__", "") or "") for v in vars(mod).values()), name
+        docs = [getattr(v, "__doc__", "") or "" for v in vars(mod).values() if isinstance(v, type)]
+        assert any(".. pluginparameters::" in d for d in docs), name
+
+
+@pytest.mark.parametrize("name", ["blinn_phong", "gooch", "toon", "specular_only"])
+def test_bsdf_plugins_load_by_name(name):
+    bsdf = mi.load_dict({"type": name})
+    assert isinstance(bsdf, mi.BSDF)
 
 
 def test_unknown_variant_is_a_clear_error():
