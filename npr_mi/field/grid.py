@@ -3,16 +3,35 @@
 Storage convention: numpy arrays indexed ``[z, y, x(, c)]`` (the layout of
 ``mi.Texture3f``); voxel ``(k, j, i)`` is centred at
 ``bbox_min + (i + 0.5, j + 0.5, k + 0.5) * voxel_size``.  Lookups are
-trilinear with clamped borders.  Dr.Jit textures are built lazily and cached;
-call :meth:`Field.invalidate` after changing a numpy grid in place.
+trilinear with clamped borders and return 0 density outside the box.
+Dr.Jit textures are built lazily and cached; call :meth:`Field.invalidate`
+after changing a numpy grid in place, or :meth:`Field.bind` to read a grid
+from a Dr.Jit tensor (e.g. a grad-enabled optimisation variable) instead.
+
+Robustness: σ is read texel by texel as ``min(fmax(σ, 0), SIGMA_MAX)`` before
+interpolation, so NaN, negative and ±inf texels give finite densities and
+finite gradients (a NaN texel reads as 0, +inf as :data:`SIGMA_MAX`).
+
+Lookup accounting: every σ/albedo/roughness/normal lookup traced into a
+kernel increments ``Field.lookups[name]`` (a ``collections.Counter``).  A
+symbolic loop traces its body once, so the counts say which lookups a kernel
+contains; the renderer's tests use them to prove that unrequested AOVs cost
+nothing.
 """
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field as dc_field
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+
+#: Upper clamp of the density read from the grid (keeps σ·δ and ∇σ finite).
+SIGMA_MAX = 1e6
+
+#: Grid names a field may hold, with their channel counts (``None``: scalar grid).
+GRIDS = {"sigma": None, "albedo": 3, "roughness": None, "normal": 3}
 
 
 def _as_grid(a, name: str, channels: int | None) -> np.ndarray | None:
@@ -24,7 +43,15 @@ def _as_grid(a, name: str, channels: int | None) -> np.ndarray | None:
             raise ValueError(f"{name}: expected a (Z, Y, X) grid, got shape {a.shape}")
     elif a.ndim != 4 or a.shape[-1] != channels:
         raise ValueError(f"{name}: expected a (Z, Y, X, {channels}) grid, got shape {a.shape}")
+    if min(a.shape[:3]) < 1:
+        raise ValueError(f"{name}: grid is empty, shape {a.shape}")
     return a
+
+
+def sanitize_sigma(sigma: np.ndarray) -> np.ndarray:
+    """σ with NaN and negatives set to 0 and values clamped to ``[0, SIGMA_MAX]`` (float32)."""
+    s = np.nan_to_num(np.asarray(sigma, dtype=np.float32), nan=0.0, posinf=SIGMA_MAX, neginf=0.0)
+    return np.clip(s, 0.0, SIGMA_MAX).astype(np.float32)
 
 
 @dataclass
@@ -44,9 +71,15 @@ class Field:
     normal : (Z, Y, X, 3) array, optional
         A predicted normal grid; ``None`` means normals come from −∇σ.
     occupancy : (Zo, Yo, Xo) bool array, optional
-        Coarse occupancy for empty-space skipping (covers the same box).
+        Coarse occupancy for empty-space skipping; its cells tile the box
+        (see :mod:`npr_mi.field.occupancy` and :meth:`update_occupancy`).
     meta : dict
-        Free-form provenance (fit config, dataset hash, ...).
+        Free-form, JSON-serialisable provenance (fit config, dataset hash, ...).
+
+    Notes
+    -----
+    Grids may have different resolutions (lookups use coordinates in [0, 1]³
+    over the box); :attr:`resolution` is σ's.
     """
 
     bbox_min: np.ndarray
@@ -61,24 +94,45 @@ class Field:
     def __post_init__(self):
         self.bbox_min = np.asarray(self.bbox_min, dtype=np.float64).reshape(3)
         self.bbox_max = np.asarray(self.bbox_max, dtype=np.float64).reshape(3)
+        if not (np.all(np.isfinite(self.bbox_min)) and np.all(np.isfinite(self.bbox_max))):
+            raise ValueError(f"bbox: must be finite, got {self.bbox_min} .. {self.bbox_max}")
         if not np.all(self.bbox_max > self.bbox_min):
             raise ValueError(f"bbox: max {self.bbox_max} must exceed min {self.bbox_min}")
         self.sigma = _as_grid(self.sigma, "sigma", None)
         self.albedo = _as_grid(self.albedo, "albedo", 3)
         self.roughness = _as_grid(self.roughness, "roughness", None)
         self.normal = _as_grid(self.normal, "normal", 3)
+        if self.occupancy is not None:
+            occ = np.asarray(self.occupancy)
+            if occ.ndim != 3 or min(occ.shape) < 1:
+                raise ValueError(f"occupancy: expected a (Zo, Yo, Xo) grid, got shape {occ.shape}")
+            self.occupancy = occ.astype(bool)
+        self.meta = dict(self.meta or {})
         self._tex = {}
+        self._bound = {}
+        self._occ = {}
+        self.lookups = Counter()
 
     # --- geometry -------------------------------------------------------
     @property
     def resolution(self) -> tuple[int, int, int]:
-        """(X, Y, Z) voxel counts."""
+        """(X, Y, Z) voxel counts of σ."""
         z, y, x = self.sigma.shape
         return (x, y, z)
 
     @property
+    def extent(self) -> np.ndarray:
+        """Box side lengths (3,)."""
+        return self.bbox_max - self.bbox_min
+
+    @property
     def voxel_size(self) -> np.ndarray:
         return (self.bbox_max - self.bbox_min) / np.array(self.resolution, dtype=np.float64)
+
+    @property
+    def diagonal(self) -> float:
+        """Length of the box diagonal (the longest chord of any ray)."""
+        return float(np.linalg.norm(self.extent))
 
     def voxel_centers(self) -> np.ndarray:
         """World positions of the voxel centres, (Z, Y, X, 3) as (x, y, z)."""
@@ -88,59 +142,216 @@ class Field:
         zz, yy, xx = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
         return np.stack([xx, yy, zz], axis=-1)
 
+    def copy(self) -> "Field":
+        """A deep copy of the numpy grids and meta (no cached textures or bindings)."""
+        import copy
+
+        cp = lambda a: None if a is None else np.array(a, copy=True)  # noqa: E731
+        return Field(self.bbox_min.copy(), self.bbox_max.copy(), cp(self.sigma), cp(self.albedo),
+                     cp(self.roughness), cp(self.normal), cp(self.occupancy), copy.deepcopy(self.meta))
+
     def invalidate(self) -> None:
-        """Drop cached Dr.Jit textures (after editing a numpy grid)."""
+        """Drop cached Dr.Jit textures and bindings (after editing a numpy grid)."""
         self._tex = {}
+        self._bound = {}
+        self._occ = {}
+
+    def update_occupancy(self, factor: int = 4, threshold: float | None = None,
+                         dilate: int = 1) -> np.ndarray:
+        """Rebuild :attr:`occupancy` from the current σ grid and return it.
+
+        See :func:`npr_mi.field.occupancy.build_occupancy` for the parameters.
+        """
+        from .occupancy import build_occupancy
+
+        self.occupancy = build_occupancy(self.sigma, factor=factor, threshold=threshold,
+                                         dilate=dilate, diagonal=self.diagonal)
+        self._occ = {}
+        return self.occupancy
 
     # --- Dr.Jit lookups ---------------------------------------------------
-    def texture(self, name: str) -> mi.Texture3f | None:
-        """The cached ``mi.Texture3f`` of grid ``name`` (``sigma``, ``albedo``, ...)."""
+    def bind(self, name: str, tensor) -> None:
+        """Read grid ``name`` from a Dr.Jit tensor ``(Z, Y, X, C)`` instead of the numpy array.
+
+        The tensor may have gradients enabled (lookups are differentiable with
+        respect to it); the numpy grid is left unchanged.  ``bind(name, None)``
+        removes the binding.
+        """
+        if name not in GRIDS:
+            raise ValueError(f"name: unknown grid {name!r} (expected one of {', '.join(GRIDS)})")
         key = (name, mi.variant())
+        self._tex.pop(key, None)
+        if tensor is None:
+            self._bound.pop(key, None)
+            return
+        shape = tuple(tensor.shape)
+        ch = GRIDS[name] or 1
+        if len(shape) != 4 or shape[-1] != ch:
+            raise ValueError(f"{name}: expected a (Z, Y, X, {ch}) tensor, got shape {shape}")
+        self._bound[key] = mi.Texture3f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
+                                        wrap_mode=dr.WrapMode.Clamp)
+
+    def has(self, name: str) -> bool:
+        """Whether grid ``name`` is present (as a numpy array or a bound tensor)."""
+        return (name, mi.variant()) in self._bound or getattr(self, name, None) is not None
+
+    def texture(self, name: str) -> mi.Texture3f | None:
+        """The ``mi.Texture3f`` of grid ``name`` (``sigma``, ``albedo``, ...), or ``None`` if absent.
+
+        A tensor bound with :meth:`bind` takes precedence over the numpy grid.
+        σ textures built from numpy are sanitised with :func:`sanitize_sigma`.
+        """
+        key = (name, mi.variant())
+        if key in self._bound:
+            return self._bound[key]
         if key not in self._tex:
             a = getattr(self, name)
             if a is None:
                 return None
+            if name == "sigma":
+                a = sanitize_sigma(a)
+            else:
+                a = np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
             if a.ndim == 3:
                 a = a[..., None]
-            self._tex[key] = mi.Texture3f(mi.TensorXf(np.ascontiguousarray(a)),
-                                          filter_mode=dr.FilterMode.Linear,
+            self._tex[key] = mi.Texture3f(mi.TensorXf(np.ascontiguousarray(a, dtype=np.float32)),
+                                          use_accel=False, filter_mode=dr.FilterMode.Linear,
                                           wrap_mode=dr.WrapMode.Clamp)
         return self._tex[key]
+
+    def grid_shape(self, name: str) -> tuple[int, int, int] | None:
+        """(Z, Y, X) of grid ``name`` (bound tensor or numpy), or ``None``."""
+        tex = self.texture(name)
+        if tex is None:
+            return None
+        return tuple(int(s) for s in tex.shape[:3])
 
     def to_local(self, p: mi.Point3f) -> mi.Point3f:
         """World position → texture coordinates in [0, 1]³ over the box."""
         lo = mi.ScalarPoint3f(self.bbox_min.tolist())
-        ext = mi.ScalarVector3f((self.bbox_max - self.bbox_min).tolist())
-        return (p - lo) / ext
+        inv = mi.ScalarVector3f((1.0 / (self.bbox_max - self.bbox_min)).tolist())
+        return (p - lo) * inv
 
     def inside(self, p: mi.Point3f) -> mi.Bool:
         u = self.to_local(p)
         return dr.all((u >= 0) & (u <= 1))
 
+    def _sigma_fetch(self, u: mi.Point3f, active, with_grad: bool):
+        """Trilinear σ (and its gradient in texture coordinates) from sanitised texels."""
+        tex = self.texture("sigma")
+        zr, yr, xr = (int(s) for s in tex.shape[:3])
+        texels = tex.eval_fetch(u, active=active)
+        c = [dr.minimum(dr.fmax(t[0], 0.0), SIGMA_MAX) for t in texels]  # order: bit0 x, bit1 y, bit2 z
+        pos = mi.Vector3f(u.x * xr, u.y * yr, u.z * zr) - 0.5
+        f = pos - dr.floor(pos)
+        fx, fy, fz = f.x, f.y, f.z
+        # along x
+        c00 = dr.lerp(c[0], c[1], fx)
+        c10 = dr.lerp(c[2], c[3], fx)
+        c01 = dr.lerp(c[4], c[5], fx)
+        c11 = dr.lerp(c[6], c[7], fx)
+        c0 = dr.lerp(c00, c10, fy)
+        c1 = dr.lerp(c01, c11, fy)
+        value = dr.lerp(c0, c1, fz)
+        if not with_grad:
+            return value, None
+        gz = (c1 - c0) * zr
+        gy = dr.lerp(c10 - c00, c11 - c01, fz) * yr
+        gx0 = dr.lerp(c[1] - c[0], c[3] - c[2], fy)
+        gx1 = dr.lerp(c[5] - c[4], c[7] - c[6], fy)
+        gx = dr.lerp(gx0, gx1, fz) * xr
+        return value, mi.Vector3f(gx, gy, gz)
+
     def eval_sigma(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Float:
-        """σ at world points; 0 outside the box.  NaN/negative texels read as 0."""
-        v = self.texture("sigma").eval(self.to_local(p), active=active)[0]
-        v = dr.fmax(v, 0.0)  # fmax drops NaN
-        return dr.select(self.inside(p) & active, v, 0.0)
+        """σ at world points: trilinear, finite, >= 0; 0 outside the box."""
+        self.lookups["sigma"] += 1
+        active = mi.Bool(active) & self.inside(p)
+        v, _ = self._sigma_fetch(self.to_local(p), active, with_grad=False)
+        return dr.select(active, v, 0.0)
+
+    def eval_sigma_grad(self, p: mi.Point3f, active: mi.Bool = True) -> tuple[mi.Float, mi.Vector3f]:
+        """σ and its exact trilinear gradient ∇σ (world units) at world points.
+
+        Both come from the same eight texels.  Outside the box σ = 0 and ∇σ = 0.
+        The gradient is piecewise linear (discontinuous across voxel faces).
+        """
+        self.lookups["sigma"] += 1
+        active = mi.Bool(active) & self.inside(p)
+        v, g = self._sigma_fetch(self.to_local(p), active, with_grad=True)
+        inv_ext = mi.ScalarVector3f((1.0 / self.extent).tolist())
+        return dr.select(active, v, 0.0), dr.select(active, g * inv_ext, 0.0)
+
+    def eval_sigma_cubic_grad(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Vector3f:
+        """∇σ of the clamped cubic B-spline of σ (smoother normals; no autodiff).
+
+        Gradients below the round-off of the spline weights
+        (``max|∂σ|·voxel <= 1e-5·σ``, e.g. in constant-density regions) are
+        returned as exactly 0, so normals there take their fallback.
+        """
+        self.lookups["sigma_cubic"] += 1
+        active = mi.Bool(active) & self.inside(p)
+        v, g = self.texture("sigma").eval_cubic_grad(self.to_local(p), active=active)
+        ext = [float(e) for e in self.extent]  # the gradient comes per unit texture coordinate
+        g = mi.Vector3f(g[0][0] / ext[0], g[0][1] / ext[1], g[0][2] / ext[2])
+        g = dr.select(dr.isfinite(g), g, 0.0)
+        vox = float(np.min(self.extent / np.array(self.grid_shape("sigma")[::-1], dtype=np.float64)))
+        v = dr.minimum(dr.fmax(dr.abs(v[0]), 0.0), SIGMA_MAX)
+        flat = dr.max(dr.abs(g)) * vox <= 1e-5 * v
+        return dr.select(active & ~flat, g, 0.0)
 
     def eval_albedo(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Color3f:
+        """Linear RGB albedo in [0, 1] (0.8 grey when the field has no albedo grid)."""
         tex = self.texture("albedo")
         if tex is None:
             return mi.Color3f(0.8)
+        self.lookups["albedo"] += 1
         v = tex.eval(self.to_local(p), active=active)
-        return dr.clip(mi.Color3f(v[0], v[1], v[2]), 0.0, 1.0)
+        return dr.clip(mi.Color3f(dr.fmax(v[0], 0.0), dr.fmax(v[1], 0.0), dr.fmax(v[2], 0.0)), 0.0, 1.0)
 
     def eval_roughness(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Float:
+        """Roughness in [0, 1] (1 when the field has no roughness grid)."""
         tex = self.texture("roughness")
         if tex is None:
             return mi.Float(1.0)
-        return dr.clip(tex.eval(self.to_local(p), active=active)[0], 0.0, 1.0)
+        self.lookups["roughness"] += 1
+        return dr.clip(dr.fmax(tex.eval(self.to_local(p), active=active)[0], 0.0), 0.0, 1.0)
+
+    def eval_normal_grid(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Vector3f:
+        """The raw (unnormalised) predicted normal grid at world points; 0 if there is none."""
+        tex = self.texture("normal")
+        if tex is None:
+            return mi.Vector3f(0.0)
+        self.lookups["normal"] += 1
+        v = tex.eval(self.to_local(p), active=active)
+        n = mi.Vector3f(v[0], v[1], v[2])
+        return dr.select(dr.isfinite(n), n, 0.0)
+
+    def eval_normal(self, p: mi.Point3f, fallback=None, active: mi.Bool = True,
+                    mode: str = "auto") -> mi.Vector3f:
+        """Unit normals at world points; see :func:`npr_mi.field.normals.eval_normal`."""
+        from .normals import eval_normal
+
+        return eval_normal(self, p, fallback=fallback, active=active, mode=mode)
+
+    # --- occupancy ----------------------------------------------------------
+    def occupancy_array(self) -> mi.Bool | None:
+        """The occupancy grid as a flat ``mi.Bool`` (x fastest), or ``None``."""
+        if self.occupancy is None:
+            return None
+        key = mi.variant()
+        if key not in self._occ:
+            self._occ[key] = mi.Bool(np.ascontiguousarray(self.occupancy, dtype=bool).ravel())
+        return self._occ[key]
 
     # --- bounds -----------------------------------------------------------
     def ray_box(self, o: mi.Point3f, d: mi.Vector3f) -> tuple[mi.Float, mi.Float, mi.Bool]:
-        """Entry/exit distances of rays with the box, and whether they hit it (tmin >= 0)."""
+        """Entry/exit distances of rays with the box, and whether they hit it (tmin >= 0).
+
+        Rays with non-finite origin or direction, and rays that miss or only
+        touch the box, report ``hit = False``.
+        """
         bbox = mi.ScalarBoundingBox3f(self.bbox_min.tolist(), self.bbox_max.tolist())
         hit, t0, t1 = bbox.ray_intersect(mi.Ray3f(o, d))
         t0 = dr.fmax(t0, 0.0)
-        hit = hit & (t1 > t0)
-        return t0, t1, hit
+        hit = hit & (t1 > t0) & dr.isfinite(t0) & dr.isfinite(t1)
+        return dr.select(hit, t0, 0.0), dr.select(hit, t1, 0.0), hit
