@@ -1,34 +1,6 @@
 r"""AOV integrator of a fitted field: albedo, depth, normal, roughness and opacity by ray marching.
 
-.. list-table::
-   :widths: 20 15 65
-
-   * - Parameter
-     - Type
-     - Description
-   * - field
-     - string
-     - Field file (``.npz`` from :func:`npr_mi.field.io.save_field`), resolved
-       with Mitsuba's file resolver.  May be left out and set from Python with
-       :meth:`FieldAOVIntegrator.set_field`.
-   * - aovs
-     - string
-     - Comma-separated subset of ``albedo,depth,normal,roughness,opacity``
-       (default: all).  Only these are computed.
-   * - step
-     - float
-     - Longest march segment in world units (default: half a σ voxel).
-   * - normals
-     - string
-     - Normal source: ``auto`` (the normal grid if present, else the cubic
-       B-spline σ gradient), ``gradient`` (exact trilinear σ gradient, faster),
-       ``cubic`` or ``grid`` (default: ``auto``).
-   * - skip_empty
-     - boolean
-     - Skip unoccupied cells of the field's occupancy grid (default: true).
-   * - jitter
-     - boolean
-     - Random position of the σ sample in each segment (default: false, midpoints).
+Parameters: the ``pluginparameters`` table of the class docstring.
 
 The film receives R, G, B (the albedo composited over black, :math:`\sum_k w_k\rho_k`,
 or black when albedo is not requested), A (1 where the ray met any density) and
@@ -52,7 +24,46 @@ import mitsuba as mi
 
 
 class FieldAOVIntegrator(mi.SamplingIntegrator):
-    """Ray-marching AOV integrator of a :class:`~npr_mi.field.grid.Field`."""
+    r"""
+    .. _integrator-field_aov:
+
+    Field AOVs (:monosp:`field_aov`)
+    --------------------------------
+
+    Ray-marching AOV integrator of a :class:`~npr_mi.field.grid.Field`.
+
+    .. pluginparameters::
+
+     * - field
+       - |string|
+       - Field file (``.npz`` from :func:`npr_mi.field.io.save_field`), resolved
+         with Mitsuba's file resolver.  May be left out and set from Python with
+         :meth:`FieldAOVIntegrator.set_field`.
+
+     * - aovs
+       - |string|
+       - Comma-separated subset of ``albedo,depth,normal,roughness,opacity``.
+         Only these are computed. (Default: all)
+
+     * - step
+       - |float|
+       - Longest march segment in world units. (Default: half a σ voxel)
+
+     * - normals
+       - |string|
+       - Normal source: ``auto`` (the normal grid if present, else the cubic
+         B-spline σ gradient), ``gradient`` (exact trilinear σ gradient, faster),
+         ``cubic`` or ``grid``. (Default: ``auto``)
+
+     * - skip_empty
+       - |bool|
+       - Skip unoccupied cells of the field's occupancy grid. (Default: true)
+
+     * - jitter
+       - |bool|
+       - Random position of the σ sample in each segment. (Default: false, midpoints)
+
+    """
 
     def __init__(self, props=mi.Properties()):
         super().__init__(props)
