@@ -27,7 +27,9 @@ Styles
     light creases; the others: black lines).
 
 Outputs are ``<style>_<i:03d>.png`` (and ``.exr``) plus ``render.json``
-describing how they were made; every file is written atomically.
+describing how they were made, and with ``video=`` the views as an MP4 or GIF
+(:mod:`npr_mi.video`); every file is written atomically.  ``orbit:N`` views
+follow the camera path of the dataset's test orbit when a dataset is known.
 """
 from __future__ import annotations
 
@@ -62,6 +64,8 @@ class RenderConfig:
     params: dict = dc_field(default_factory=dict)
     spp: int = 1
     lines: dict = dc_field(default_factory=dict)
+    video: str | None = None
+    fps: float | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -301,6 +305,42 @@ def orbit_views(field, n: int, res: int) -> list:
     return orbit_cameras(n, ORBIT_DISTANCE * half, np.radians(ORBIT_FOV_DEG), res, target=centre)
 
 
+def dataset_orbit(dataset, n: int, res: int | None = None) -> list | None:
+    """``n`` cameras on the camera path of a dataset's test orbit, or None when it has none.
+
+    The path is the one :meth:`npr_mi.data.dataset.DatasetConfig.cameras` made
+    the test views with (radius, field of view and elevation from the
+    dataset's ``meta.json`` settings): with ``n`` equal to the number of test
+    views and the dataset's resolution, these are the test cameras
+    themselves.  ``res`` defaults to the dataset's resolution.  A folder
+    without npr-mi settings (a plain NeRF dataset) gives None.
+    """
+    from dataclasses import fields as dc_fields
+
+    from .data.dataset import DatasetConfig
+
+    if int(n) < 1:
+        raise ValueError(f"views: orbit:N needs N >= 1, got {n}")
+    p = Path(dataset) / "meta.json"
+    try:
+        settings = json.loads(p.read_text()).get("settings")
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{p}: not a readable dataset description ({e})") from None
+    if not isinstance(settings, dict):
+        return None
+    names = {f.name for f in dc_fields(DatasetConfig)}
+    try:
+        cfg = DatasetConfig(**{k: v for k, v in settings.items() if k in names})
+        cfg.test_views = int(n)
+        if res is not None:
+            cfg.res = int(res)
+        return cfg.validate().cameras("test")
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{p}: settings: {e}") from None
+
+
 def dataset_views(dataset, res: int | None) -> list:
     """The test cameras of a dataset folder (optionally at another width ``res``)."""
     from .data.dataset import load_dataset
@@ -311,7 +351,7 @@ def dataset_views(dataset, res: int | None) -> list:
 
 def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, views: str = "orbit:8",
                res: int | None = None, background=(1.0, 1.0, 1.0), params: dict | None = None,
-               dataset=None, spp: int = 1, lines=None) -> list[Path]:
+               dataset=None, spp: int = 1, lines=None, video=None, fps: float | None = None) -> list[Path]:
     """Render a fitted field file in a style (the ``npr-mi render`` verb).
 
     Parameters
@@ -325,11 +365,14 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
     light : str, optional
         ``point:x,y,z``, ``dir:x,y,z`` or ``headlight`` (default).
     views : str
-        ``orbit:N`` (N views around the box) or ``test`` (the test cameras of
-        ``dataset``, or of the dataset named in the fit's meta as ``dataset``).
+        ``orbit:N`` or ``test`` (the test cameras of ``dataset``, or of the
+        dataset named in the fit's meta as ``dataset``).  ``orbit:N`` follows
+        the camera path of the dataset's test orbit when there is a dataset
+        (:func:`dataset_orbit`), else N views around the field's box
+        (:func:`orbit_views`).
     res : int, optional
-        Image width (and height for orbits); default 256 for orbits, the
-        dataset's size for test views.
+        Image width (and height for orbits); default: the dataset's size, or
+        256 for orbits around the box.
     background : (3,) float or str
         Linear RGB behind the object.
     params : dict, optional
@@ -340,9 +383,15 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
         Rays per pixel of the AOV renderer.
     lines : npr_mi.edges.LinesConfig, optional
         Silhouette / crease lines (``--edges``, ``--creases``, ``--line-weight``, ``--line-style``).
+    video : path, optional
+        Also write the views, in order, as a video (``.mp4`` or ``.gif``,
+        :func:`npr_mi.video.write_video`); its path ends the returned list.
+    fps : float, optional
+        Frames per second of the video (default :data:`npr_mi.video.DEFAULT_FPS`).
     """
     from .field.io import load_field
     from .field.render import render_aovs
+    from .video import DEFAULT_FPS, check_video_path
 
     if style not in STYLES:
         raise ValueError(f"style: expected one of {', '.join(STYLES)}, got {style!r}")
@@ -354,9 +403,17 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
     sp = style_params(style, params) if style in SHADED_STYLES else None
     if params and style not in SHADED_STYLES:
         raise ValueError(f"param: style {style!r} takes no parameters")
+    if video is not None:
+        video = check_video_path(video)
+        fps = DEFAULT_FPS if fps is None else float(fps)
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps: must be a finite number > 0, got {fps}")
     field = load_field(fit_path)
     if kind == "orbit":
-        cams = orbit_views(field, n, int(res or 256))
+        ds = dataset or (field.meta or {}).get("dataset")
+        cams = dataset_orbit(ds, n, res) if ds else None
+        if cams is None:
+            cams = orbit_views(field, n, int(res or 256))
     else:
         ds = dataset or (field.meta or {}).get("dataset")
         if not ds:
@@ -383,6 +440,12 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
             return rgb + (1.0 - alpha[..., None]) * (np.asarray(bg, np.float32) - bg_model), alpha
 
     cfg = RenderConfig(style=style, light=light.spec(), views=views, res=res, background=bg,
-                       params=dict(params or {}), spp=spp, lines=lines.to_dict() if lines is not None else {})
-    return render_views(aov_fn, cams, style, out_dir, light=light, background=bg, params=sp, lines=lines, field=field,
-                        rgb_fn=rgb_fn, has_roughness=has_rough, config=cfg)
+                       params=dict(params or {}), spp=spp, lines=lines.to_dict() if lines is not None else {},
+                       video=str(video) if video is not None else None, fps=fps)
+    files = render_views(aov_fn, cams, style, out_dir, light=light, background=bg, params=sp, lines=lines,
+                         field=field, rgb_fn=rgb_fn, has_roughness=has_rough, config=cfg)
+    if video is not None:
+        from .video import write_video
+
+        files.append(write_video(video, [f for f in files if Path(f).suffix == ".png"], fps=fps))
+    return files
