@@ -1,0 +1,288 @@
+"""Fitting: radiative backprop against plain AD, a tiny sphere fit, resume, stability, skipped work."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from npr_mi.data import Camera, sphere_cameras
+from npr_mi.field.config import FitConfig, LossWeights, preset
+from npr_mi.field.fit import FitData, checkpoint_path, field_box, fit_field, render_rgb
+from npr_mi.field.init import hull_mask, visual_hull
+from npr_mi.field.shading_model import ShadingModel
+from npr_mi.field.sh import constant_radiance_coeffs, sh_basis, sh_irradiance
+
+ALBEDO = (0.7, 0.4, 0.2)
+LIGHT_DIR = (-0.4, -1.0, -0.3)
+RADIUS = 0.7
+
+
+def _render_sphere(cams, spp=16):
+    scene = mi.load_dict({
+        "type": "scene",
+        "obj": {"type": "sphere", "radius": RADIUS,
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(ALBEDO)}}},
+        "sun": {"type": "directional", "direction": list(LIGHT_DIR),
+                "irradiance": {"type": "rgb", "value": [3.0] * 3}},
+        "amb": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3] * 3}},
+        "integrator": {"type": "path", "max_depth": 2, "hide_emitters": True},
+    })
+    imgs = []
+    for c in cams:
+        img = np.array(mi.render(scene, sensor=c.sensor(spp=spp)), np.float32)
+        a = img[..., 3:4]
+        rgb = np.where(a > 1e-4, img[..., :3] / np.maximum(a, 1e-4), 0.0)
+        imgs.append(np.concatenate([rgb, a], -1))
+    return np.stack(imgs)
+
+
+LIGHTS = [{"type": "directional", "direction": list(LIGHT_DIR), "irradiance": [3.0] * 3},
+          {"type": "constant", "radiance": [0.3] * 3}]
+
+
+@pytest.fixture(scope="module")
+def sphere_data():
+    cams = sphere_cameras(6, 4.5, np.radians(45), 32, seed=1)
+    lo, hi = field_box(([-RADIUS] * 3, [RADIUS] * 3), margin=0.3)
+    return FitData(cams, _render_sphere(cams), LIGHTS, lo, hi, diffuse_only=True)
+
+
+def _tiny(**kw):
+    base = dict(resolutions=(8, 16), iterations=(4, 4), batch_rays=512, shadow_refresh=3,
+                light_grid_res=16)
+    base.update(kw)
+    return preset("fast", **base)
+
+
+# ----------------------------------------------------------- the model ---
+def test_sh_constant_environment_gives_pi_l():
+    c = constant_radiance_coeffs((0.3, 0.5, 0.7), 2)
+    n = np.random.default_rng(0).normal(size=(50, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    E = sh_irradiance([c[k] for k in range(len(c))], n, 2)
+    np.testing.assert_allclose(E, np.broadcast_to(np.pi * np.array([0.3, 0.5, 0.7]), E.shape),
+                               rtol=1e-5)
+
+
+def test_sh_basis_orthonormal():
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(200_000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    Y = np.stack(sh_basis(d, 2), -1)
+    gram = 4 * np.pi * Y.T @ Y / len(d)
+    np.testing.assert_allclose(gram, np.eye(9), atol=0.03)
+
+
+def test_visual_hull_contains_sphere_and_carves_outside(sphere_data):
+    d = sphere_data
+    hull = visual_hull(d.cameras, d.images[..., 3], d.bbox_min, d.bbox_max, 24)
+    c = (np.arange(24) + 0.5) / 24 * (d.bbox_max[0] - d.bbox_min[0]) + d.bbox_min[0]
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    r = np.sqrt(x * x + y * y + z * z)
+    assert hull[r < RADIUS - 0.1].min() == 1.0
+    assert hull[r > RADIUS + 0.35].max() == 0.0
+    m = hull_mask(hull, 12, dilate=0)
+    assert m.shape == (12, 12, 12) and m[6, 6, 6] and not m[0, 0, 0]
+
+
+def _grad_model(sigma, res=16, specular=False):
+    m = ShadingModel([-1] * 3, [1] * 3, LIGHTS, specular=specular)
+    s = mi.TensorXf(np.ascontiguousarray(sigma, np.float32)[..., None])
+    a = mi.TensorXf(np.full((res, res, res, 3), 0.5, np.float32))
+    dr.enable_grad(s, a)
+    params = {"sigma": s, "albedo": a}
+    if specular:
+        r = mi.TensorXf(np.full((res, res, res, 1), 0.4, np.float32))
+        dr.enable_grad(r)
+        params["roughness"] = r
+    m.set_params(params)
+    m.refresh_shadows(8)
+    return m, params
+
+
+def _rays(n=64, seed=0):
+    rng = np.random.default_rng(seed)
+    o = rng.normal(size=(n, 3))
+    o = 3.0 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    tgt = rng.uniform(-0.6, 0.6, size=(n, 3))
+    d = tgt - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    f = lambda a: mi.Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
+    return (mi.Point3f(f(o[:, 0]), f(o[:, 1]), f(o[:, 2])),
+            mi.Vector3f(f(d[:, 0]), f(d[:, 1]), f(d[:, 2])), f(rng.random(n)))
+
+
+def _sphere_sigma(res=16, s_max=30.0):
+    c = (np.arange(res) + 0.5) / res * 2 - 1
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    return s_max / (1 + np.exp((np.sqrt(x * x + y * y + z * z) - 0.6) / 0.08))
+
+
+def test_radiative_backprop_equals_plain_autodiff():
+    """The RB adjoint pass must give the gradient of the primal march exactly."""
+    model, params = _grad_model(_sphere_sigma(8), res=8, specular=False)
+    integ = mi.load_dict({"type": "field_fit", "step_scale": 3.0, "transmittance_eps": 1e-9})
+    integ.model = model
+    o, d, jit = _rays(16)
+    w_rgb = mi.Color3f(0.3, -0.5, 0.8)
+    w_a = mi.Float(0.7)
+    # reference: plain reverse-mode AD through an unrolled Python loop of the same samples
+    step = integ.step_size()
+    bbox = mi.ScalarBoundingBox3f([-1] * 3, [1] * 3)
+    hit, t0, t1 = bbox.ray_intersect(mi.Ray3f(o, d))
+    t = dr.fmax(t0, 0.0) + jit * step
+    T, L, A = mi.Float(1.0), mi.Color3f(0.0), mi.Float(0.0)
+    for _ in range(int(np.ceil(2 * np.sqrt(3) / step)) + 1):
+        act = hit & (t < t1)
+        sig, c, _ = model.sample(o + d * t, -d, act)
+        tr = dr.exp(-sig * step)
+        w = dr.select(act, T * (1 - tr), 0.0)
+        L += w * c
+        A += w
+        T = dr.select(act, T * tr, T)
+        t += step
+        dr.eval(L, A, T)  # small kernels: compiles fast
+    L += T * mi.Color3f(model.background)
+    dr.backward(dr.sum(dr.dot(w_rgb, L) + w_a * A))
+    ref = {k: np.array(dr.grad(v)) for k, v in params.items()}
+    for v in params.values():
+        dr.clear_grad(v)
+    model.set_params(params)  # fresh textures: the reference pass consumed the AD edges of the old ones
+    with dr.suspend_grad():
+        L2, A2 = integ.march(dr.ADMode.Primal, o, d, jit)
+    np.testing.assert_allclose(np.array(L2), np.array(dr.detach(L)), rtol=1e-4, atol=1e-5)
+    integ.march(dr.ADMode.Backward, o, d, jit, δL=w_rgb, δA=w_a, L_total=L2, A_total=A2)
+    for k, v in params.items():
+        g = np.array(dr.grad(v))
+        assert np.abs(ref[k]).max() > 1e-3, k
+        np.testing.assert_allclose(g, ref[k], rtol=2e-3, atol=2e-4 * np.abs(ref[k]).max(), err_msg=k)
+
+
+def test_extreme_sigma_gives_finite_values_and_gradients():
+    rng = np.random.default_rng(0)
+    vals = np.array([0.0, 1e-8, 1e4, 1e8, np.nan, np.inf, -np.inf], np.float32)
+    sigma = rng.choice(vals, size=(16, 16, 16)).astype(np.float32)
+    sigma[:, :4] = 5.0  # a constant-density block: zero gradient, fallback normals
+    model, params = _grad_model(sigma, specular=True)
+    for step_scale in (0.75, 1e3):  # a step larger than the box
+        integ = mi.load_dict({"type": "field_fit", "step_scale": step_scale, "normal_weight": 1.0})
+        integ.model = model
+        o, d, jit = _rays(128, seed=3)
+        # a ray missing the box and one grazing its face
+        o = mi.Point3f(dr.concat([o.x, mi.Float(5.0, 1.0)]), dr.concat([o.y, mi.Float(5.0, 1.0)]),
+                       dr.concat([o.z, mi.Float(0.0, -3.0)]))
+        d = mi.Vector3f(dr.concat([d.x, mi.Float(0.0, 0.0)]), dr.concat([d.y, mi.Float(0.0, 0.0)]),
+                        dr.concat([d.z, mi.Float(1.0, 1.0)]))
+        jit = dr.concat([jit, mi.Float(0.5, 0.5)])
+        with dr.suspend_grad():
+            L, A = integ.march(dr.ADMode.Primal, o, d, jit)
+        L_np, A_np = np.array(L), np.array(A)
+        assert np.all(np.isfinite(L_np)) and np.all(np.isfinite(A_np))
+        assert np.all((A_np >= 0) & (A_np <= 1 + 1e-6))
+        np.testing.assert_allclose(L_np[:, -2], model.background, atol=1e-6)  # the miss sees background
+        integ.march(dr.ADMode.Backward, o, d, jit, δL=mi.Color3f(1.0), δA=mi.Float(1.0),
+                    L_total=L, A_total=A, δN=mi.Float(1.0))
+        for k, v in params.items():
+            assert np.all(np.isfinite(np.array(dr.grad(v)))), k
+            dr.clear_grad(v)
+
+
+def test_constant_ambient_casts_no_shadow_and_diffuse_has_no_lobe():
+    m = ShadingModel([-1] * 3, [1] * 3, [{"type": "constant", "radiance": [0.5] * 3}], specular=True)
+    m.set_params({"sigma": mi.TensorXf(np.ones((4, 4, 4, 1), np.float32)),
+                  "albedo": mi.TensorXf(np.ones((4, 4, 4, 3), np.float32))})
+    assert m.shadow_keys() == [] and m.refresh_shadows() == 0.0 and m.shadow == {}
+    # opt-in ambient occlusion: a grid in [0, 1], open space fully visible, a solid's core dark
+    m.set_params({"sigma": mi.TensorXf(np.ascontiguousarray(_sphere_sigma(16, 60.0)[..., None], np.float32))})
+    m.ambient_occlusion = True
+    assert m.refresh_shadows(16) > 0 and set(m.shadow) == {"ao"}
+    ao = np.array(m.shadow["ao"].tensor()).reshape(16, 16, 16)
+    assert np.all((ao >= 0) & (ao <= 1)) and ao[0, 0, 0] > 0.95 and ao[8, 8, 8] < 0.05
+    d = FitData(sphere_cameras(2, 4.5, 0.8, 8), np.zeros((2, 8, 8, 4), np.float32), LIGHTS,
+                [-1] * 3, [1] * 3, diffuse_only=True)
+    from npr_mi.field.fit import _model_for
+
+    model = _model_for(d, preset("default"), "shaded")
+    assert not model.specular and "roughness" not in model.needed_params()
+    assert _model_for(d, preset("default"), "shaded", specular=True).specular
+
+
+# ----------------------------------------------------------------- fits ---
+def test_fit_sphere_reduces_loss_and_recovers_shape(sphere_data):
+    cfg = preset("fast", resolutions=(16, 32), iterations=(40, 40), batch_rays=2048)
+    res = fit_field(sphere_data, cfg, seed=0)
+    s0, s1 = res.stats
+    assert s1["loss"] < 0.6 * s0["loss_first"]
+    assert s1["psnr"] > 28.0
+    assert res.field.roughness is None  # diffuse-only data: no roughness grid
+    # held-out view: silhouette and depth against the analytic sphere
+    cam = Camera(sphere_cameras(1, 4.5, np.radians(45), 32, seed=7)[0].c2w, 32, 32, np.radians(45))
+    _, alpha = render_rgb(res.model, cam)
+    gt_alpha = _render_sphere([cam], spp=4)[0, ..., 3]
+    inter = np.sum((alpha > 0.5) & (gt_alpha > 0.5))
+    union = np.sum((alpha > 0.5) | (gt_alpha > 0.5))
+    assert inter / union > 0.9
+    from npr_mi.field.render import render_aovs
+
+    aov = render_aovs(res.field, cam, aovs=("depth", "opacity", "albedo"))
+    o, dirs = cam.rays()
+    b = np.sum(o * dirs, -1)
+    disc = b * b - (np.sum(o * o, -1) - RADIUS ** 2)
+    core = (disc > 0.2) & (aov["opacity"] > 0.5)
+    t_gt = -b - np.sqrt(np.maximum(disc, 0))
+    assert np.median(np.abs(aov["depth"][core] - t_gt[core]) / t_gt[core]) < 0.03  # ~1 voxel
+    # known light: albedo comes out close to the truth on the visible surface
+    np.testing.assert_allclose(np.median(aov["albedo"][core], axis=0), ALBEDO, atol=0.08)
+
+
+def test_resume_equals_uninterrupted(sphere_data, tmp_path):
+    cfg = _tiny()
+    full = fit_field(sphere_data, cfg, seed=3, checkpoint=tmp_path / "a.ckpt.npz")
+    ck = tmp_path / "b.ckpt.npz"
+    part = fit_field(sphere_data, cfg, seed=3, checkpoint=ck, stop_after_stage=0)
+    assert part.params["sigma"].shape[0] == 8 and ck.exists()
+    with pytest.raises(ValueError, match="another config"):
+        fit_field(sphere_data, cfg, seed=4, checkpoint=ck, resume=True)
+    resumed = fit_field(sphere_data, cfg, seed=3, checkpoint=ck, resume=True)
+    assert [s["stage"] for s in resumed.stats] == [0, 1]
+    for k, v in full.params.items():
+        np.testing.assert_allclose(resumed.params[k], v, rtol=1e-3, atol=1e-3 * max(1.0, np.abs(v).max()),
+                                   err_msg=k)
+    # a different seed really gives a different field (the comparison above can fail)
+    other = fit_field(sphere_data, cfg, seed=5)
+    assert np.abs(other.params["sigma"] - full.params["sigma"]).max() > 1e-2
+
+
+def test_frozen_parameters_are_not_optimised(sphere_data):
+    cfg = _tiny(iterations=(3, 0), frozen=("albedo",))
+    res = fit_field(sphere_data, cfg, seed=0)
+    assert np.all(res.params["albedo"] == 0.5)
+    assert not dr.grad_enabled(res.model.params["albedo"])
+    assert np.abs(res.params["sigma"] - fit_field(sphere_data, _tiny(iterations=(0, 0))).params["sigma"]).max() > 0
+
+
+def test_unknown_lights_fit_an_environment(sphere_data):
+    d = FitData(sphere_data.cameras, sphere_data.images, [], sphere_data.bbox_min,
+                sphere_data.bbox_max, diffuse_only=True)
+    res = fit_field(d, _tiny(iterations=(6, 6)), seed=0)
+    assert set(res.params) >= {"env", "sun_dir", "sun_E"}
+    assert res.params["env"].shape == (27,) and np.all(np.isfinite(res.params["env"]))
+    assert "env" in res.field.meta and res.stats[-1]["psnr"] > 15
+
+
+def test_checkpoint_path_and_config_validation(tmp_path):
+    assert checkpoint_path(tmp_path / "f.npz").name == "f.npz.ckpt.npz"
+    with pytest.raises(ValueError, match="preset"):
+        preset("slow")
+    with pytest.raises(ValueError, match="iterations"):
+        FitConfig(resolutions=(8, 16), iterations=(1,))
+    with pytest.raises(ValueError, match="weights.alpha"):
+        FitConfig(weights=LossWeights(alpha=-1.0))
+    with pytest.raises(ValueError, match="frozen"):
+        FitConfig(frozen=("colour",))
+    cfg = preset("quality")
+    assert FitConfig.from_dict(cfg.to_dict()) == cfg
+    assert preset("fast").resolutions[-1] < preset("default").resolutions[-1]
+    with pytest.raises(ValueError, match="images"):
+        FitData([], np.zeros((4, 4, 4)), [], [-1] * 3, [1] * 3)
+    with pytest.raises(ValueError, match="cameras"):
+        FitData([], np.zeros((1, 4, 4, 4)), [], [-1] * 3, [1] * 3)
