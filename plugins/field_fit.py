@@ -1,25 +1,6 @@
 r"""Fitting integrator: emission–absorption ray marching of a shaded field, differentiated by radiative backpropagation.
 
-.. list-table::
-   :widths: 20 15 65
-
-   * - Parameter
-     - Type
-     - Description
-   * - field
-     - string
-     - Optional fit file (``.npz``) to render; in a fit the model is attached from Python
-       (``integrator.model = ShadingModel(...)``).
-   * - step_scale
-     - float
-     - Marching step in voxels of the σ grid (default: 0.75).
-   * - transmittance_eps
-     - float
-     - Rays stop once the transmittance T drops below this (default: 1e-3).
-   * - normal_weight
-     - float
-     - Weight of the normal-consistency term :math:`\sum_i w_i \max(0, n_i\cdot\omega)^2`
-       back-propagated with the image gradients (default: 0).
+Parameters: the ``pluginparameters`` table of the class docstring.
 
 Along a ray :math:`x(t) = o + t\,\omega` inside the box, samples :math:`t_i = t_0 + (i + \xi)\,\delta`
 (one jitter ξ per ray) give :math:`\alpha_i = 1 - e^{-\sigma_i \delta}`,
@@ -49,7 +30,35 @@ from mitsuba.ad.integrators.common import RBIntegrator
 
 
 class FieldFitIntegrator(RBIntegrator):
-    """Differentiable renderer of a :class:`~npr_mi.field.shading_model.ShadingModel`."""
+    r"""
+    .. _integrator-field_fit:
+
+    Field fitting (:monosp:`field_fit`)
+    -----------------------------------
+
+    Differentiable renderer of a :class:`~npr_mi.field.shading_model.ShadingModel`
+    (radiative backpropagation; see the module docstring for the model).
+
+    .. pluginparameters::
+
+     * - field
+       - |string|
+       - Optional fit file (``.npz``) to render; in a fit the model is attached
+         from Python (``integrator.model = ShadingModel(...)``).
+
+     * - step_scale
+       - |float|
+       - Marching step in voxels of the σ grid. (Default: 0.75)
+
+     * - transmittance_eps
+       - |float|
+       - Rays stop once the transmittance T drops below this. (Default: 1e-3)
+
+     * - normal_weight
+       - |float|
+       - Weight of the normal-consistency term :math:`\sum_i w_i \max(0, n_i\cdot\omega)^2`
+         back-propagated with the image gradients. (Default: 0)
+    """
 
     def __init__(self, props=mi.Properties()):
         super().__init__(props)
