@@ -1,0 +1,446 @@
+"""The volumetric silhouette scan: silhouettes of a density field found slice by slice in depth.
+
+The field is cut into **camera-centred spherical shells** ``t_i = t_0 + (i + ½)·step`` (``t`` is
+the distance along each pixel's ray, the depth convention of npr-mi; ``t_0`` is a multiple of
+the step, so the shells sit on a lattice fixed by the camera whatever depth range is skipped).
+Shells rather than planes because (a) every ray then advances by the same length ``δ = step``
+per slice, so a per-slice opacity means the same thing in the centre and at the border of the
+image, and (b) the stored depth of a silhouette point is directly the depth of our depth maps.
+
+Occupancy of pixel ``p`` on slice ``i`` (σ_i is the density at ``o + t_i·d_p``):
+
+* ``mode="sigma"`` (Eq. 6): ``S_i = σ_i ≥ σ_min``.
+* ``mode="opacity"`` (Eq. 7–10): ``α_i = 1 − exp(−σ_i δ)``, ``A_i = A_{i−1} + α_i (1 − A_{i−1})``,
+  ``A_0 = 0``; ``S_i = A_i > A_min`` while no earlier slice was occupied, ``S_i = α_i > α_min·A_i``
+  if ``S_{i−1}``, false otherwise (one occupied run per ray).
+
+Per slice, *boundary* pixels are those that are not occupied, not covered by an earlier slice
+(occlusion) and have an occupied 4-neighbour; they become *candidates* and remember the depth
+``t_i`` at which they were first met.  A candidate that no longer touches the occupied slice is
+finalised as a silhouette point; a candidate whose own ray becomes occupied while it still
+touches the slice lies on the continuing surface and is dropped; candidates still open after
+the last slice are finalised.
+
+Units
+-----
+``σ_min`` is a density (per world unit of length, like ``Field.sigma``).  ``A_min`` is an
+accumulated opacity, dimensionless and independent of the step.  ``α_min`` compares a slice
+opacity with ``A``: to keep its meaning when ``step`` changes, ``α`` in the continuation test
+is the opacity of a slab of thickness ``alpha_length`` (world units) at the local density,
+``α^ℓ_i = 1 − exp(−σ_i ℓ)`` — by default one voxel of the field.  ``alpha_length="step"`` gives the
+literal per-slice form ``α_i`` of the method (whose meaning then follows the step).
+The accumulation of ``A`` always uses the true slice thickness ``δ = step``.
+
+Implementation
+--------------
+``S_i(p)`` depends on ``p``'s own ray only, so the scan runs as two symbolic Dr.Jit loops over
+the slices (one kernel each, no per-slice recompilation): the first marches every ray and
+records its occupancy bits (32 slices per word); the second applies the boundary / candidate /
+finalise rules per pixel, reading the 4 neighbours' bits of the same slice.  This gives exactly
+the result of a slice-synchronous sweep.  Work is skipped where nothing can change:
+
+* each ray is marched only through the box of voxels that can be occupied (σ ≥ σ_min for the
+  σ scan, σ > ``sigma_eps`` for the opacity scan), so the slices span just the depth interval
+  where the field is occupied in this view;
+* in the opacity scan a ray stops after its occupied run ends (Eq. 10 allows no second run);
+* the second loop of a pixel runs only from its neighbours' first occupied slice until the
+  pixel is finalised or covered.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field as dc_field
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+_NONE = 0xFFFFFFFF
+
+
+@dataclass
+class ScanConfig:
+    """Parameters of :func:`scan` (serialisable with :meth:`to_dict`).
+
+    Attributes
+    ----------
+    mode : {"opacity", "sigma"}
+        Occupancy test: accumulated opacity (Eq. 7–10) or density threshold (Eq. 6).
+    sigma_min : float
+        Density threshold of the σ scan (per world unit).  Default 10: the best of
+        {2, 4, 6, 8, 10} on mesh-voxelised fields (σ = 50 inside); scale it with a field's density.
+    A_min : float
+        Accumulated-opacity threshold of the first occupied slice, in [0, 1].
+    alpha_min : float
+        Continuation threshold relative to ``A``, >= 0.
+    step : float or None
+        Slice spacing along the rays (world units); default half the smallest voxel size.
+    n_slices : int or None
+        Instead of ``step``: this many slices across the view's occupied depth interval.
+    alpha_length : float, "step" or None
+        Slab thickness of ``α`` in the continuation test (world units); None: one voxel;
+        "step": the slice spacing (the literal per-slice form).
+    sigma_eps : float
+        Densities at or below this are treated as empty when bounding the march of the
+        opacity scan.
+    skip_empty : bool
+        Skip work (see the module notes).  False marches every ray across the whole field box
+        at the fixed step, to the end (the baseline of the benchmarks; same silhouettes).
+    """
+
+    mode: str = "opacity"
+    sigma_min: float = 10.0
+    A_min: float = 0.6
+    alpha_min: float = 0.1
+    step: float | None = None
+    n_slices: int | None = None
+    alpha_length: float | str | None = None
+    sigma_eps: float = 1e-4
+    skip_empty: bool = True
+
+    def validate(self) -> "ScanConfig":
+        if self.mode not in ("opacity", "sigma"):
+            raise ValueError(f"mode: expected 'opacity' or 'sigma', got {self.mode!r}")
+        if not np.isfinite(self.sigma_min) or self.sigma_min < 0:
+            raise ValueError(f"sigma_min: must be a finite value >= 0, got {self.sigma_min}")
+        if not (0.0 <= self.A_min <= 1.0):
+            raise ValueError(f"A_min: must lie in [0, 1], got {self.A_min}")
+        if not np.isfinite(self.alpha_min) or self.alpha_min < 0:
+            raise ValueError(f"alpha_min: must be a finite value >= 0, got {self.alpha_min}")
+        if self.step is not None and self.n_slices is not None:
+            raise ValueError("step, n_slices: give at most one of them")
+        if self.step is not None and not (np.isfinite(self.step) and self.step > 0):
+            raise ValueError(f"step: must be a finite value > 0, got {self.step}")
+        if self.n_slices is not None and int(self.n_slices) < 1:
+            raise ValueError(f"n_slices: must be >= 1, got {self.n_slices}")
+        al = self.alpha_length
+        if al is not None and al != "step" and not (isinstance(al, (int, float)) and np.isfinite(al) and al > 0):
+            raise ValueError(f"alpha_length: must be > 0, 'step' or None, got {al!r}")
+        if not (self.sigma_eps >= 0):
+            raise ValueError(f"sigma_eps: must be >= 0, got {self.sigma_eps}")
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class ScanResult:
+    """Output of :func:`scan`.  Unpacks as ``silhouette, depth = scan(...)``.
+
+    Attributes
+    ----------
+    silhouette : (H, W) bool
+        Silhouette points.
+    depth : (H, W) float32
+        Depth (distance along the ray) at which each silhouette point was first met; 0 elsewhere.
+    surface_depth : (H, W) float32
+        Depth of each pixel's first occupied slice; 0 where the ray is never occupied.
+    occupied : (H, W) bool
+        Pixels whose ray is occupied on some slice (the object's coverage).
+    step : float
+        Slice spacing used (world units).
+    n_slices : int
+        Slices across the view's occupied depth interval.
+    t_range : (float, float)
+        Depth interval covered by the slices.
+    lookups : int
+        Field lookups made (σ evaluations).
+    lookups_full_box : int
+        Lookups a fixed sweep of every pixel across the whole field box would make at this step.
+    config : dict
+        The :class:`ScanConfig` used, as a dict.
+    """
+
+    silhouette: np.ndarray
+    depth: np.ndarray
+    surface_depth: np.ndarray
+    occupied: np.ndarray
+    step: float
+    n_slices: int
+    t_range: tuple
+    lookups: int
+    lookups_full_box: int
+    config: dict = dc_field(default_factory=dict)
+
+    def __iter__(self):
+        return iter((self.silhouette, self.depth))
+
+
+# ----------------------------------------------------------------------------- rays ---
+def _view_rays(camera_or_sensor):
+    """Ray origins/directions (N, 3) float64 through pixel centres, row-major, and (H, W)."""
+    from ..data.cameras import Camera
+
+    if isinstance(camera_or_sensor, Camera):
+        o, d = camera_or_sensor.rays()
+        h, w = camera_or_sensor.height, camera_or_sensor.width
+        return o.reshape(-1, 3), d.reshape(-1, 3), h, w
+    if isinstance(camera_or_sensor, mi.Sensor):
+        sensor = camera_or_sensor
+        w, h = (int(v) for v in sensor.film().crop_size())
+        idx = dr.arange(mi.UInt32, w * h)
+        pos = mi.Point2f(mi.Float(idx % w) + 0.5, mi.Float(idx // w) + 0.5)
+        uv = pos / mi.ScalarVector2f(w, h)
+        ray, _ = sensor.sample_ray(0.0, 0.5, uv, mi.Point2f(0.5))
+        o = np.stack([np.asarray(ray.o[k]) for k in range(3)], -1).astype(np.float64)
+        d = np.stack([np.asarray(ray.d[k]) for k in range(3)], -1).astype(np.float64)
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        return o, d, h, w
+    raise ValueError(f"camera_or_sensor: expected an npr_mi Camera or a mi.Sensor, "
+                     f"got {type(camera_or_sensor).__name__}")
+
+
+def _slab(o, d, lo, hi):
+    """Ray/box entry and exit distances (numpy, vectorised); exit < entry where missed."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / np.where(d == 0, 1e-30, d)
+        t0 = (lo - o) * inv
+        t1 = (hi - o) * inv
+    tn = np.max(np.minimum(t0, t1), axis=-1)
+    tf = np.min(np.maximum(t0, t1), axis=-1)
+    return np.maximum(tn, 0.0), tf
+
+
+def occupied_box(field, threshold: float, strict: bool = False):
+    """World box that contains every point where the trilinear σ can reach ``threshold``.
+
+    Voxel centres with σ >= threshold (``>`` if ``strict``), padded by one voxel (a trilinear value is
+    a convex combination of the 8 surrounding centres).  Returns ``None`` when no voxel qualifies.
+    """
+    s = field.sigma
+    m = (s > threshold) if strict else (s >= threshold)
+    m &= np.isfinite(s)
+    if not m.any():
+        return None
+    vs = field.voxel_size
+    idx = []
+    for ax in (2, 1, 0):  # storage axes of world x, y, z
+        other = tuple(a for a in range(3) if a != ax)
+        nz = np.flatnonzero(m.any(axis=other))
+        idx.append((nz[0], nz[-1]))
+    lo = np.array([field.bbox_min[a] + (idx[a][0] + 0.5 - 1.0) * vs[a] for a in range(3)])
+    hi = np.array([field.bbox_min[a] + (idx[a][1] + 0.5 + 1.0) * vs[a] for a in range(3)])
+    return np.maximum(lo, field.bbox_min), np.minimum(hi, field.bbox_max)
+
+
+# ----------------------------------------------------------------------------- kernels ---
+def _owned(cls, a, dtype):
+    """A Dr.Jit array holding a copy of numpy ``a`` in Dr.Jit's own (aligned) memory.
+
+    Arrays wrapping numpy buffers may be unaligned, which changes the generated kernel and
+    defeats the kernel cache from one call to the next.
+    """
+    a = np.asarray(a, dtype=dtype).reshape(-1)
+    item = np.dtype(dtype).itemsize
+    buf = np.empty(a.size + 64 // item, dtype=dtype)
+    off = (-buf.ctypes.data % 64) // item
+    al = buf[off:off + a.size]
+    al[...] = a
+    x = dr.copy(cls(al))
+    dr.eval(x)
+    return x
+
+
+
+def _march(field, o, d, i0, i1, t0, step, n_words, cfg, ell):
+    """First loop: occupancy bits of every ray; returns (words, first occupied slice, lookups/ray)."""
+    n = dr.width(i0)
+    words = dr.zeros(mi.UInt32, n * int(n_words))
+    lane = dr.arange(mi.UInt32, n)
+    t0 = dr.opaque(mi.Float, t0)
+    step = dr.opaque(mi.Float, step)
+    ell = dr.opaque(mi.Float, ell)
+    nw = dr.opaque(mi.UInt32, n_words)
+    opacity = cfg.mode == "opacity"
+    stop_after_run = opacity and cfg.skip_empty
+    thr_sigma = dr.opaque(mi.Float, cfg.sigma_min)
+    thr_A = dr.opaque(mi.Float, cfg.A_min)
+    thr_a = dr.opaque(mi.Float, cfg.alpha_min)
+
+    def cond(i, A, ever, sprev, word, first, count):
+        c = i < i1
+        if stop_after_run:  # Eq. 10 allows a single occupied run per ray
+            c &= ~(ever & ~sprev)
+        return c
+
+    def body(i, A, ever, sprev, word, first, count):
+        t = t0 + (mi.Float(i) + 0.5) * step
+        sig = field.eval_sigma(o + d * t)
+        if opacity:
+            a_step = 1.0 - dr.exp(-sig * step)
+            A = dr.clip(A + a_step * (1.0 - A), 0.0, 1.0)
+            a_len = 1.0 - dr.exp(-sig * ell)
+            s = dr.select(ever, sprev & (a_len > thr_a * A), A > thr_A)
+        else:
+            s = sig >= thr_sigma
+        word = word | dr.select(s, mi.UInt32(1) << (i & 31), mi.UInt32(0))
+        first = dr.select(s & (first == _NONE), i, first)
+        ever = ever | s
+        sprev = s
+        i_next = i + 1
+        flush = ((i & 31) == 31) | (i_next >= i1)
+        if stop_after_run:
+            flush |= ever & ~s
+        dr.scatter(words, word, lane * nw + (i >> 5), active=flush & (word != 0))
+        word = dr.select(flush, mi.UInt32(0), word)
+        return i_next, A, ever, sprev, word, first, count + 1
+
+    state = (mi.UInt32(i0), dr.zeros(mi.Float, n), dr.zeros(mi.Bool, n), dr.zeros(mi.Bool, n),
+             dr.zeros(mi.UInt32, n), dr.full(mi.UInt32, _NONE, n), dr.zeros(mi.UInt32, n))
+    i, A, ever, sprev, word, first, count = dr.while_loop(state, cond, body, label="npr_mi.scan.march")
+    dr.eval(words, first, count)
+    return words, first, count
+
+
+def _classify(words, first, h, w, n_slices, n_words):
+    """Second loop: boundary / candidate / finalise per pixel; returns (silhouette, slice of first meeting)."""
+    n = h * w
+    idx = dr.arange(mi.UInt32, n)
+    W = dr.opaque(mi.UInt32, w)
+    H = dr.opaque(mi.UInt32, h)
+    nw = dr.opaque(mi.UInt32, n_words)
+    ns = dr.opaque(mi.UInt32, n_slices)
+    row, col = idx // W, idx % W
+    nbrs = [(idx - W, row > 0), (idx + W, row + 1 < H), (idx - 1, col > 0), (idx + 1, col + 1 < W)]
+    nbrs = [(dr.select(v, q, 0), v) for q, v in nbrs]
+    first_p = dr.gather(mi.UInt32, first, idx)
+    start = dr.full(mi.UInt32, _NONE, n)
+    for q, v in nbrs:
+        start = dr.minimum(start, dr.select(v, dr.gather(mi.UInt32, first, q, v), _NONE))
+    stop = dr.minimum(dr.select(first_p == _NONE, ns, first_p + 1), ns)
+
+    def cond(i, cand, final, ib):
+        return (i < stop) & ~final
+
+    def body(i, cand, final, ib):
+        touch = dr.zeros(mi.Bool, n)
+        wi = i >> 5
+        bit = mi.UInt32(1) << (i & 31)
+        for q, v in nbrs:
+            touch |= (dr.gather(mi.UInt32, words, q * nw + wi, v) & bit) != 0
+        fin = cand & ~touch
+        new = ~cand & touch & (i < first_p)
+        ib = dr.select(new, i, ib)
+        return i + 1, (cand | new) & ~fin, final | fin, ib
+
+    state = (mi.UInt32(start), dr.zeros(mi.Bool, n), dr.zeros(mi.Bool, n), dr.zeros(mi.UInt32, n))
+    i, cand, final, ib = dr.while_loop(state, cond, body, label="npr_mi.scan.classify")
+    final = final | (cand & (first_p == _NONE))
+    dr.eval(final, ib)
+    return final, ib
+
+
+# ----------------------------------------------------------------------------- API ---
+def scan(field, camera_or_sensor, mode: str = "opacity", sigma_min: float = 10.0, A_min: float = 0.6,
+         alpha_min: float = 0.1, step: float | None = None, n_slices: int | None = None,
+         alpha_length: float | str | None = None, sigma_eps: float = 1e-4, skip_empty: bool = True,
+         config: ScanConfig | None = None) -> ScanResult:
+    """Silhouettes of a density field seen from one camera, by slicing it in depth.
+
+    Parameters
+    ----------
+    field : npr_mi.field.Field
+        The density field (σ per world unit).
+    camera_or_sensor : npr_mi.data.cameras.Camera or mi.Sensor
+        The view (a pinhole camera; one ray through each pixel centre).
+    mode : {"opacity", "sigma"}
+        Accumulated-opacity slicing (Eq. 7–10) or density slicing (Eq. 6).
+    sigma_min : float
+        Density threshold of ``mode="sigma"`` (per world unit, default 10).
+    A_min : float
+        Accumulated opacity at which a ray first counts as occupied, in [0, 1] (default 0.6).
+    alpha_min : float
+        The ray stays occupied while ``α > alpha_min · A`` (default 0.1).
+    step : float, optional
+        Slice spacing (world units).  Default: half the smallest voxel size.
+    n_slices : int, optional
+        Instead of ``step``: this many slices across the occupied depth interval of the view.
+    alpha_length : float, "step" or None
+        Slab thickness of ``α`` in the continuation test (see module notes); default one voxel.
+    sigma_eps : float
+        Densities at or below this bound no work in the opacity scan.
+    skip_empty : bool
+        False: the fixed full-box sweep (a baseline; same result, more lookups).
+    config : ScanConfig, optional
+        All of the above at once (overrides the keywords).
+
+    Returns
+    -------
+    ScanResult
+        Silhouette map and the depth of each silhouette point (plus coverage and statistics).
+    """
+    cfg = config if config is not None else ScanConfig(mode, float(sigma_min), float(A_min),
+                                                       float(alpha_min), step, n_slices,
+                                                       alpha_length, float(sigma_eps), bool(skip_empty))
+    cfg.validate()
+    o, d, h, w = _view_rays(camera_or_sensor)
+    n = h * w
+    vox = float(np.min(field.voxel_size))
+    if not cfg.skip_empty:
+        box = (field.bbox_min, field.bbox_max)
+    elif cfg.mode == "sigma":
+        box = occupied_box(field, cfg.sigma_min)
+    else:
+        box = occupied_box(field, cfg.sigma_eps, strict=True)
+    full_n, full_f = _slab(o, d, field.bbox_min, field.bbox_max)
+    full_hit = full_f > full_n
+    base_step = cfg.step if cfg.step is not None else 0.5 * vox
+
+    def full_box_lookups(stp):
+        if not full_hit.any():
+            return 0
+        return int(n * np.ceil((full_f[full_hit].max() - full_n[full_hit].min()) / stp))
+
+    empty = (box is None)
+    if not empty:
+        tn, tf = _slab(o, d, box[0], box[1])
+        hit = tf > tn
+        empty = not hit.any()
+    zeros_b = np.zeros((h, w), bool)
+    zeros_f = np.zeros((h, w), np.float32)
+    if empty:  # nothing can be occupied in this view: no slice, no lookup
+        return ScanResult(zeros_b, zeros_f, zeros_f.copy(), zeros_b.copy(), float(base_step), 0, (0.0, 0.0), 0,
+                          full_box_lookups(base_step), cfg.to_dict())
+    t_lo, t_hi = float(tn[hit].min()), float(tf[hit].max())
+    if cfg.n_slices is not None:
+        n_sl = int(cfg.n_slices)
+        stp = max(t_hi - t_lo, 1e-6 * max(t_hi, 1.0)) / n_sl
+    else:
+        # slices on a lattice fixed by the camera (t = (k + ½)·step), whatever range is skipped
+        stp = float(base_step)
+        t_lo = float(np.floor(t_lo / stp) * stp)
+        n_sl = max(int(np.ceil((t_hi - t_lo) / stp)), 1)
+    if cfg.alpha_length is None:
+        ell = vox
+    elif cfg.alpha_length == "step":
+        ell = stp
+    else:
+        ell = float(cfg.alpha_length)
+    # per-ray slice range: slices whose sample t_i = t_lo + (i + ½)·step lies inside the box
+    i0 = np.clip(np.ceil((tn - t_lo) / stp - 0.5), 0, n_sl)
+    i1 = np.clip(np.floor((tf - t_lo) / stp - 0.5) + 1, 0, n_sl)
+    i1 = np.where(hit, np.maximum(i1, i0), i0)
+    if not cfg.skip_empty:  # the baseline: every ray through every slice
+        i0, i1 = np.zeros(n), np.full(n, n_sl)
+    n_words = (n_sl + 31) // 32
+    if n * n_words > 2 ** 28:  # 1 GiB
+        raise ValueError(f"n_slices/step: {n_sl} slices over {h}x{w} pixels need {n * n_words * 4 / 2**30:.1f} GiB "
+                         f"of occupancy bits; use a larger step")
+
+    f32 = lambda a: _owned(mi.Float, a, np.float32)  # noqa: E731
+    o_d = mi.Point3f(f32(o[:, 0]), f32(o[:, 1]), f32(o[:, 2]))
+    d_d = mi.Vector3f(f32(d[:, 0]), f32(d[:, 1]), f32(d[:, 2]))
+    i0_d = _owned(mi.UInt32, i0, np.uint32)
+    i1_d = _owned(mi.UInt32, i1, np.uint32)
+    words, first, count = _march(field, o_d, d_d, i0_d, i1_d, t_lo, stp, n_words, cfg, ell)
+    final, ib = _classify(words, first, h, w, n_sl, n_words)
+
+    sil = np.asarray(final, dtype=bool).reshape(h, w)
+    ib = np.asarray(ib, dtype=np.float64).reshape(h, w)
+    first_np = np.asarray(first, dtype=np.uint32).reshape(h, w)
+    occ = first_np != _NONE
+    depth = np.where(sil, t_lo + (ib + 0.5) * stp, 0.0).astype(np.float32)
+    surf = np.where(occ, t_lo + (first_np.astype(np.float64) + 0.5) * stp, 0.0).astype(np.float32)
+    lookups = int(np.asarray(count, dtype=np.uint64).sum())
+    return ScanResult(sil, depth, surf, occ, float(stp), int(n_sl), (t_lo, t_lo + n_sl * stp), lookups,
+                      full_box_lookups(stp), cfg.to_dict())
