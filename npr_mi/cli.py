@@ -38,6 +38,30 @@ def _nonneg_int(name):
     return parse
 
 
+def _iterations(s):
+    """``--iterations N,N,...``: iterations per coarse-to-fine stage."""
+    try:
+        v = tuple(int(x) for x in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--iterations: expected comma-separated integers, got {s!r}")
+    if not v or any(i < 0 for i in v):
+        raise argparse.ArgumentTypeError(f"--iterations: expected counts >= 0, got {s!r}")
+    return v
+
+
+def _fit_config(preset_name, iterations):
+    """The preset's FitConfig, with ``--iterations`` (one count per stage) applied."""
+    from npr_mi.field.config import preset
+
+    cfg = preset(preset_name)
+    if iterations is None:
+        return cfg
+    if len(iterations) != len(cfg.resolutions):
+        raise CLIError(f"argument --iterations: preset {preset_name!r} has {len(cfg.resolutions)} stages "
+                       f"({', '.join(map(str, cfg.resolutions))}), got {len(iterations)} counts")
+    return cfg.replace(iterations=iterations)
+
+
 # ---------------------------------------------------------------- verbs ---
 # Each verb: a `_add_<verb>(sub)` that declares its arguments and a
 # `_cmd_<verb>(args)` that validates and calls the library.
@@ -99,9 +123,13 @@ def _cmd_dataset(args):
 def _add_demo(sub):
     from npr_mi.data.dataset import DatasetConfig
 
-    sp = sub.add_parser("demo", help="render the default dataset and its contact sheet")
+    sp = sub.add_parser("demo", help="the main job on a scene: dataset, fit, eval, every style, summary sheet")
     sp.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
     sp.add_argument("--scene", default=None, help="Mitsuba XML scene (default scenes/spot.xml)")
+    sp.add_argument("--preset", default="default", choices=("fast", "default", "quality"),
+                    help="fit preset (default %(default)s)")
+    sp.add_argument("--iterations", type=_iterations, default=None, metavar="N,N,...",
+                    help="fit iterations per stage instead of the preset's")
     _dataset_options(sp, DatasetConfig())
     sp.set_defaults(func=_cmd_demo)
 
@@ -110,8 +138,8 @@ def _cmd_demo(args):
     import json
     from pathlib import Path
 
-    from npr_mi.data.dataset import FORMAT, dataset_matches, default_scene, load_dataset, make_dataset
-    from npr_mi.data.sheet import dataset_sheet
+    from npr_mi.data.dataset import default_scene
+    from npr_mi.demo import DemoConfig, run_demo
 
     cfg = _dataset_config(args)
     scene = Path(args.scene) if args.scene else default_scene()
@@ -120,23 +148,10 @@ def _cmd_demo(args):
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise CLIError(f"--out {out}: exists and is not a directory")
-    ds_dir = out / "dataset"
-    if dataset_matches(ds_dir, scene, cfg):
-        print(f"reusing {ds_dir} (same scene and settings)")
-    else:
-        if ds_dir.is_dir() and any(ds_dir.iterdir()):
-            try:
-                ours = json.loads((ds_dir / "meta.json").read_text()).get("format") == FORMAT
-            except (OSError, ValueError):
-                ours = False
-            if not ours:
-                raise CLIError(f"--out {out}: {ds_dir} exists and is not an npr-mi dataset")
-        make_dataset(scene, ds_dir, cfg, overwrite=True)
-        print(f"wrote {ds_dir}")
-    splits = [load_dataset(ds_dir, "train"), load_dataset(ds_dir, "test")]
-    sheet = dataset_sheet(splits, out / "dataset_sheet.png", views_per_split=2,
-                          title=f"{scene.stem}: {cfg.views}+{cfg.test_views} views, {cfg.res}², {cfg.spp} spp")
-    print(f"wrote {sheet}")
+    fit_cfg = _fit_config(args.preset, args.iterations)
+    report = run_demo(out, scene, cfg, DemoConfig(preset=args.preset, seed=args.seed), fit_config=fit_cfg)
+    keys = ("psnr", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "mask_iou")
+    print(json.dumps({k: round(float(report[k]), 4) for k in keys if report.get(k) is not None}))
     return 0
 
 
@@ -158,6 +173,8 @@ def _add_fit(sub):
                     help="diffuse model only (no roughness grid, no specular lobe)")
     sp.add_argument("--hide-lights", action="store_true",
                     help="ignore lights.json and estimate an SH environment (plus one sun)")
+    sp.add_argument("--iterations", type=_iterations, default=None, metavar="N,N,...",
+                    help="iterations per stage instead of the preset's")
     sp.set_defaults(func=_cmd_fit)
 
 
@@ -176,7 +193,8 @@ def _cmd_fit(args):
         raise CLIError(f"OUT {out}: expected a .npz file name")
     if out.exists() and out.is_dir():
         raise CLIError(f"OUT {out}: is a directory")
-    res = fit(ds, out, preset=args.preset, resume=args.resume, seed=args.seed,
+    cfg = _fit_config(args.preset, args.iterations)
+    res = fit(ds, out, preset=args.preset, resume=args.resume, seed=args.seed, config=cfg,
               specular=False if args.no_specular else None, hide_lights=args.hide_lights)
     for s in res.stats:
         print(f"stage {s['stage']} {s['resolution']}^3: {s['iterations']} it, {s['seconds']:.1f} s, "

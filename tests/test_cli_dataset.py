@@ -2,6 +2,7 @@
 
 Bad input ends with exit status 2, one line naming the file or argument, and nothing written.
 """
+import json
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -83,21 +84,41 @@ def test_non_empty_out_needs_overwrite(tmp_path, capsys):
     assert (out / "notes.txt").read_text() == "keep"
 
 
-def test_demo_writes_the_sheet_and_reuses_the_dataset(tmp_path, capsys):
+TINY_FIT = ["--preset", "fast", "--iterations", "6,4"]
+
+
+def test_demo_runs_end_to_end_and_reuses_by_content(tmp_path, capsys):
     out = tmp_path / "demo"
-    argv = ["--quiet", "demo", "--out", str(out), *SMALL]
+    argv = ["--quiet", "demo", "--out", str(out), *SMALL, *TINY_FIT]
     assert main(argv) == 0
     sheet = iio.imread(out / "dataset_sheet.png")
     assert sheet.ndim == 3 and sheet.shape[0] > 300 and sheet.shape[1] > 900
     assert np.std(sheet[..., :3]) > 10  # not blank
-    stamp = (out / "dataset" / "meta.json").stat().st_mtime_ns
+    summary = iio.imread(out / "summary.png")
+    assert summary.shape[1] > 1000 and np.std(summary[..., :3]) > 10
+    report = json.loads((out / "eval.json").read_text())
+    assert 0.0 <= report["mask_iou"] <= 1.0 and np.isfinite(report["psnr"])
+    for style in ("blinn_phong", "gooch_lines", "toon_lines", "lines"):
+        pngs = sorted((out / "render" / style).glob("*.png"))
+        assert len(pngs) == 2, style  # the two test views
+    assert (out / "orbit.mp4").stat().st_size > 0
+    stamps = {p: p.stat().st_mtime_ns for p in (out / "dataset" / "meta.json", out / "fit.npz",
+                                                 out / "summary.png")}
     capsys.readouterr()
     assert main(argv) == 0
-    assert "reusing" in capsys.readouterr().out
-    assert (out / "dataset" / "meta.json").stat().st_mtime_ns == stamp
-    # other settings: the dataset is rendered again
+    text = capsys.readouterr().out
+    assert text.count("reused") == 3, text  # dataset, fit, renders + summary
+    assert all(p.stat().st_mtime_ns == t for p, t in stamps.items())
+    # another seed: the dataset is rendered again and the field refitted
     assert main([*argv, "--seed", "1"]) == 0
     assert load_dataset(out / "dataset").meta["settings"]["seed"] == 1
+    assert (out / "fit.npz").stat().st_mtime_ns != stamps[out / "fit.npz"]
+
+
+def test_demo_iterations_must_match_the_preset_stages(tmp_path, capsys):
+    _fails(capsys, ["demo", "--out", str(tmp_path / "d"), *SMALL, "--preset", "fast", "--iterations", "5"],
+           "--iterations", "2 stages")
+    assert not (tmp_path / "d").exists()
 
 
 def test_demo_missing_scene(tmp_path, capsys):
@@ -107,9 +128,9 @@ def test_demo_missing_scene(tmp_path, capsys):
 
 def test_demo_with_a_corrupt_dataset_names_the_file(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["--quiet", "demo", "--out", str(out), *SMALL]) == 0
+    assert main(["--quiet", "demo", "--out", str(out), *SMALL, *TINY_FIT]) == 0
     (out / "dataset_sheet.png").unlink()
     tf = out / "dataset" / "transforms_test.json"
     tf.write_text(tf.read_text()[:-40])
-    _fails(capsys, ["demo", "--out", str(out), *SMALL], "transforms_test.json", "not valid JSON")
+    _fails(capsys, ["demo", "--out", str(out), *SMALL, *TINY_FIT], "transforms_test.json", "not valid JSON")
     assert not (out / "dataset_sheet.png").exists()
