@@ -14,28 +14,25 @@ class CLIError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
 
 
-def _positive_int(name):
+def _int_at_least(name, lo):
+    """argparse type: an integer >= ``lo``, with errors naming the argument."""
     def parse(s):
         try:
             v = int(s)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name}: expected an integer, got {s!r}")
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name}: must be >= 1, got {v}")
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{name}: must be >= {lo}, got {v}")
         return v
     return parse
+
+
+def _positive_int(name):
+    return _int_at_least(name, 1)
 
 
 def _nonneg_int(name):
-    def parse(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected an integer, got {s!r}")
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{name}: must be >= 0, got {v}")
-        return v
-    return parse
+    return _int_at_least(name, 0)
 
 
 def _iterations(s):

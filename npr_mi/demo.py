@@ -264,9 +264,11 @@ def _fmt(v):
 
 
 def _settings_lines(report: dict) -> list[str]:
-    s = report.get("settings") or {}
     lines = []
-    for k in ("preset", "resolution", "views", "split", "grid"):
-        if k in s:
-            lines.append(f"{k}: {s[k]}")
+    for k in ("split", "views", "resolution"):
+        if k in report:
+            v = report[k]
+            lines.append(f"{k}: {'x'.join(map(str, v)) if isinstance(v, (list, tuple)) else v}")
+    for s in report.get("fit_stats") or []:
+        lines.append(f"fit {s['resolution']}^3: {s['iterations']} it, {s['seconds']:.0f} s")
     return lines or ["settings: see eval.json"]

@@ -54,6 +54,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from npr_mi.jit import aligned
+
 _NONE = 0xFFFFFFFF
 
 
@@ -230,13 +232,7 @@ def _owned(cls, a, dtype):
     Arrays wrapping numpy buffers may be unaligned, which changes the generated kernel and
     defeats the kernel cache from one call to the next.
     """
-    a = np.asarray(a, dtype=dtype).reshape(-1)
-    item = np.dtype(dtype).itemsize
-    buf = np.empty(a.size + 64 // item, dtype=dtype)
-    off = (-buf.ctypes.data % 64) // item
-    al = buf[off:off + a.size]
-    al[...] = a
-    x = dr.copy(cls(al))
+    x = dr.copy(cls(aligned(np.asarray(a).reshape(-1), dtype)))
     dr.eval(x)
     return x
 

@@ -31,6 +31,7 @@ import mitsuba as mi
 import numpy as np
 from scipy import ndimage
 
+from ..jit import aligned as _aligned
 from ..utils import atomic_path, progress
 from .config import FitConfig, preset as make_preset
 from .grid import Field
@@ -311,20 +312,6 @@ class _Rays:
                 mi.Vector3f(*[f(self.d[idx, k]) for k in range(3)]),
                 mi.Color3f(*[f(self.rgb[idx, k]) for k in range(3)]),
                 f(self.alpha[idx]))
-
-
-def _aligned(a: np.ndarray) -> np.ndarray:
-    """A 64-byte aligned contiguous copy of ``a``.
-
-    The LLVM backend maps numpy memory without copying and compiles the buffer's
-    alignment into the kernel: unaligned uploads would recompile every step.
-    """
-    a = np.asarray(a)
-    buf = np.empty(a.nbytes + 64, np.uint8)
-    off = (-buf.ctypes.data) % 64
-    out = buf[off:off + a.nbytes].view(a.dtype).reshape(a.shape)
-    out[...] = a
-    return out
 
 
 def _integrator(cfg: FitConfig):

@@ -27,6 +27,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from npr_mi.jit import aligned
+
 #: Upper clamp of the density read from the grid (keeps σ·δ and ∇σ finite).
 SIGMA_MAX = 1e6
 
@@ -214,7 +216,7 @@ class Field:
                 a = np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
             if a.ndim == 3:
                 a = a[..., None]
-            self._tex[key] = mi.Texture3f(mi.TensorXf(np.ascontiguousarray(a, dtype=np.float32)),
+            self._tex[key] = mi.Texture3f(mi.TensorXf(aligned(a, np.float32)),
                                           use_accel=False, filter_mode=dr.FilterMode.Linear,
                                           wrap_mode=dr.WrapMode.Clamp)
         return self._tex[key]

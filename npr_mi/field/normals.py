@@ -2,11 +2,9 @@
 
 Every normal formula of the field lives here:
 
-* :func:`safe_normalize` — ``v / |v|`` that never produces NaN/inf (values or
-  gradients): vectors that are zero, tiny or non-finite become ``fallback``.
-  The vector is first rescaled by an exact power of two so that its largest
-  component lies in [1, 2): neither huge (up to float max) nor tiny vectors
-  over- or underflow ``|v|²``, in the values or in their derivatives.
+* :func:`safe_normalize` (from :mod:`npr_mi.jit`) — ``v / |v|`` that never
+  produces NaN/inf (values or gradients): vectors that are zero, tiny or
+  non-finite become ``fallback``.
 * :func:`normal_from_gradient` — ``n = −∇σ / |∇σ|``; where ∇σ = 0 (empty or
   constant-density regions) it returns ``fallback``.
 * :func:`face_forward` — flips ``n`` to the camera side of a ray direction.
@@ -26,39 +24,9 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from npr_mi.jit import TINY, safe_normalize  # noqa: F401  (re-exported)
+
 NORMAL_MODES = ("auto", "gradient", "cubic", "grid")
-
-#: Vectors whose largest component is below this are treated as zero.
-TINY = 1e-20
-
-
-def safe_normalize(v: mi.Vector3f, fallback=None) -> tuple[mi.Vector3f, mi.Bool]:
-    """Normalise ``v``; where it is zero, tiny or not finite, return ``fallback`` (default 0).
-
-    Returns
-    -------
-    n : mi.Vector3f
-        Unit vectors (or the fallback).
-    valid : mi.Bool
-        Where ``v`` had a direction.
-    """
-    v = mi.Vector3f(v)
-    m = dr.max(dr.abs(v))  # horizontal max over the three components
-    valid = dr.isfinite(m) & (m > TINY) & dr.all(dr.isfinite(v))
-    # exact power-of-two rescaling to max|w| in [1, 2): no division (a reciprocal of ~1e38
-    # is denormal and may be flushed to zero) and no over/underflow of |w|², in the
-    # values or their derivatives.  2^-e is applied as two normal halves.
-    m_ok = dr.select(valid, m, 1.0)
-    e = (dr.reinterpret_array(mi.UInt32, m_ok) >> 23) & 0xFF   # biased exponent, 1..254
-    e = mi.Int32(e) - 127
-    h1 = -(e >> 1)
-    h2 = -e - h1
-    s1 = dr.reinterpret_array(mi.Float, mi.UInt32(h1 + 127) << 23)
-    s2 = dr.reinterpret_array(mi.Float, mi.UInt32(h2 + 127) << 23)
-    w = dr.select(valid, v, mi.Vector3f(1.0, 0.0, 0.0)) * s1 * s2
-    n = w * dr.rsqrt(dr.fmax(dr.squared_norm(w), 1.0))
-    fb = mi.Vector3f(0.0) if fallback is None else mi.Vector3f(fallback)
-    return dr.select(valid, n, fb), valid
 
 
 def normal_from_gradient(grad: mi.Vector3f, fallback=None) -> tuple[mi.Vector3f, mi.Bool]:

@@ -12,6 +12,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from npr_mi.jit import aligned
+
 from .formulas import as_jit, resolve_style, safe_normalize
 from .lights import parse_light
 
@@ -27,12 +29,7 @@ def _float(a: np.ndarray) -> mi.Float:
     arrays at arbitrary numpy addresses would compile a new kernel on almost
     every call.  An aligned copy keeps the kernel the same from call to call.
     """
-    a = np.asarray(a, dtype=np.float32).reshape(-1)
-    buf = np.empty(a.size + 16, dtype=np.float32)
-    off = (-buf.ctypes.data % 64) // 4
-    out = buf[off:off + a.size]
-    out[...] = a
-    x = mi.Float(out)
+    x = mi.Float(aligned(np.asarray(a).reshape(-1), np.float32))
     return dr.select(dr.isfinite(x), x, 0.0)  # NaN/inf AOV values read as 0
 
 

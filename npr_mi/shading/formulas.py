@@ -39,26 +39,20 @@ from types import SimpleNamespace
 import drjit as dr
 import mitsuba as mi
 
+from npr_mi.jit import safe_normalize as _safe_normalize
+
 # --------------------------------------------------------------- helpers ---
 
-#: Squared lengths below this are treated as zero vectors by :func:`safe_normalize`.
-NORM_EPS = 1e-20
 #: Lower clamp of the base of :func:`safe_pow` (a normal float32; log2 is finite).
 POW_EPS = 1e-30
 
 
 def safe_normalize(v, fallback=None):
-    """``v / |v|``, or ``fallback`` (default: the zero vector) where ``|v|² <= 1e-20``.
+    """``v / |v|``, or ``fallback`` (default: the zero vector) where ``v`` has no direction.
 
-    ``dr.normalize`` of a zero vector is NaN (with an infinite gradient) in
-    Dr.Jit 1.5; this function has neither.
+    The vector part of :func:`npr_mi.jit.safe_normalize`: no NaN/inf in values or gradients.
     """
-    n2 = dr.squared_norm(v)
-    ok = n2 > NORM_EPS
-    out = v * dr.rsqrt(dr.select(ok, n2, 1.0))
-    if fallback is None:
-        fallback = dr.zeros(type(v), dr.width(v))
-    return dr.select(ok, out, fallback)
+    return _safe_normalize(v, fallback)[0]
 
 
 def safe_dot(a, b):
