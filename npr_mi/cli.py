@@ -59,6 +59,8 @@ def _fit_config(preset_name, iterations):
     return cfg.replace(iterations=iterations)
 
 
+from .field.config import PRESETS as FIT_PRESETS  # noqa: E402
+
 # ---------------------------------------------------------------- verbs ---
 # Each verb: a `_add_<verb>(sub)` that declares its arguments and a
 # `_cmd_<verb>(args)` that validates and calls the library.
@@ -123,7 +125,7 @@ def _add_demo(sub):
     sp = sub.add_parser("demo", help="the main job on a scene: dataset, fit, eval, every style, summary sheet")
     sp.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
     sp.add_argument("--scene", default=None, help="Mitsuba XML scene (default scenes/spot.xml)")
-    sp.add_argument("--preset", default="default", choices=("fast", "default", "quality"),
+    sp.add_argument("--preset", default="default", choices=FIT_PRESETS,
                     help="fit preset (default %(default)s)")
     sp.add_argument("--iterations", type=_iterations, default=None, metavar="N,N,...",
                     help="fit iterations per stage instead of the preset's")
@@ -161,7 +163,7 @@ def _add_fit(sub):
     sp = sub.add_parser("fit", help="fit a field to a dataset by inverse volume rendering")
     sp.add_argument("dataset", metavar="DATASET", help="dataset folder (NeRF layout)")
     sp.add_argument("out", metavar="OUT.npz", help="fitted field file (written atomically)")
-    sp.add_argument("--preset", default="default", choices=("fast", "default", "quality"),
+    sp.add_argument("--preset", default="default", choices=FIT_PRESETS,
                     help="schedule and loss weights (default %(default)s)")
     sp.add_argument("--resume", action="store_true",
                     help="continue from OUT.npz.ckpt.npz, the checkpoint of the last finished stage")

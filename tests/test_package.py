@@ -41,3 +41,4 @@ def test_env_variable_selects_variant(tmp_path):
                          env={"NPR_MI_VARIANT": "scalar_rgb", "PATH": ""})
     # scalar_rgb has no autodiff: refused with a one-line message naming the variant
     assert out.returncode != 0 and "scalar_rgb" in out.stderr
+
