@@ -245,7 +245,8 @@ def _add_export_mesh(sub):
     sp.add_argument("fit", help="fitted field (.npz)")
     sp.add_argument("out", help="output mesh (.ply, .obj, .glb)")
     sp.add_argument("--level", default="auto",
-                    help="density iso-level, or 'auto' (half the 99th-percentile density)")
+                    help="density iso-level, or 'auto' (a fitted field: the level whose grazing rays "
+                         "gather opacity 1/2; otherwise half the 99th-percentile density)")
     sp.set_defaults(func=_cmd_export_mesh)
 
 

@@ -9,20 +9,72 @@ from ..utils import atomic_path
 from .grid import Field
 
 
-def auto_level(sigma: np.ndarray) -> float:
-    """The iso-level used by ``level="auto"``: half the 99th percentile of σ.
+def auto_level(sigma: np.ndarray, voxel_size=None, fitted: bool = False) -> float:
+    """The iso-level used by ``level="auto"``.
 
-    Fitted and voxelised fields saturate inside the object, so half the
-    interior density marks the middle of the transition shell (the surface of
-    a logistic shell, see :func:`npr_mi.field.voxelize.density_from_sdf`).
-    The percentile ignores isolated outlier voxels.
+    Parameters
+    ----------
+    sigma : (Z, Y, X) array
+        Density grid.
+    voxel_size : float or (3,) array, optional
+        Voxel side(s) in world units; needed when ``fitted`` is true.
+    fitted : bool
+        The field was fitted to images (its file carries a fit config) rather
+        than made from a surface.
+
+    Returns
+    -------
+    float
+        ``σ̂ / 2`` with ``σ̂`` the 99th percentile of σ for a field made from a
+        surface; ``min(σ̂ / 2, λ_sil)`` for a fitted field.
+
+    Notes
+    -----
+    *Surface-made fields* (:func:`npr_mi.field.voxelize.field_from_sdf`)
+    saturate inside the object, so half the interior density marks the middle
+    of the transition shell (the surface of a logistic shell, see
+    :func:`npr_mi.field.voxelize.density_from_sdf`).  The percentile ignores
+    isolated outlier voxels.
+
+    *Fitted fields* do not saturate: σ ramps up over a few voxels behind the
+    surface, and their half-interior level lies several voxels inside the
+    object.  What pins their geometry is the silhouettes of the masks they
+    were fitted to, i.e. rays grazing the surface must gather opacity ½.  Let
+    the iso-surface ``σ = λ`` have radius of curvature ``R`` and σ fall from
+    ``λ`` to 0 over the one voxel ``h`` outside it (trilinear interpolation).
+    A ray tangent to the iso-surface crosses that shell along a chord
+    ``|x| < √(2Rh)`` where σ = λ(1 − x²/(2Rh)), so its optical depth is
+    ``τ = (4/3) λ √(2Rh)``.  Setting ``τ = ln 2`` gives the silhouette level
+
+    ``λ_sil = 3 ln 2 / (4 √(2 R h))``
+
+    with ``h`` the smallest voxel side and ``R`` the radius of the sphere of
+    the same volume as the region ``σ > σ̂ / 2`` (a global size, used because
+    λ depends on it only as ``R^-½``).  Marching cubes at ``λ_sil`` then puts
+    the mesh where the fitted field's silhouettes put the surface.
     """
     s = np.nan_to_num(np.asarray(sigma, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
     s = np.clip(s, 0.0, None)
     hi = float(np.percentile(s, 99.0))
     if hi <= 0.0:
         raise ValueError("level: the density grid is empty (all σ <= 0); give an explicit --level")
-    return 0.5 * hi
+    half = 0.5 * hi
+    if not fitted:
+        return half
+    if voxel_size is None:
+        raise ValueError("voxel_size: needed for the level of a fitted field")
+    vs = np.broadcast_to(np.asarray(voxel_size, dtype=np.float64), (3,))
+    if not np.all(np.isfinite(vs)) or not np.all(vs > 0):
+        raise ValueError(f"voxel_size: must be finite and > 0, got {vs.tolist()}")
+    volume = float(np.count_nonzero(s > half)) * float(np.prod(vs))
+    radius = max((3.0 * volume / (4.0 * np.pi)) ** (1.0 / 3.0), float(vs.min()))
+    sil = 3.0 * np.log(2.0) / (4.0 * np.sqrt(2.0 * radius * float(vs.min())))
+    return float(min(half, sil))
+
+
+def is_fitted(field: Field) -> bool:
+    """True for a field fitted to images (its meta holds the fit config)."""
+    return bool(field.meta.get("fit_config"))
 
 
 def field_mesh(field: Field, level: float | str = "auto") -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -32,7 +84,8 @@ def field_mesh(field: Field, level: float | str = "auto") -> tuple[np.ndarray, n
     ----------
     field : Field
     level : float or "auto"
-        Density iso-level (world-unit density); ``"auto"`` uses :func:`auto_level`.
+        Density iso-level (world-unit density); ``"auto"`` uses :func:`auto_level`
+        (the silhouette level for a fitted field, half the interior density otherwise).
 
     Returns
     -------
@@ -48,7 +101,7 @@ def field_mesh(field: Field, level: float | str = "auto") -> tuple[np.ndarray, n
     from skimage.measure import marching_cubes
 
     sigma = np.nan_to_num(field.sigma.astype(np.float64), nan=0.0, posinf=np.finfo(np.float32).max)
-    lvl = auto_level(sigma) if level == "auto" else float(level)
+    lvl = auto_level(sigma, field.voxel_size, fitted=is_fitted(field)) if level == "auto" else float(level)
     if not np.isfinite(lvl) or lvl <= 0:
         raise ValueError(f"level: must be 'auto' or a positive density, got {level!r}")
     if not (sigma.min() < lvl < sigma.max()) and not (sigma.max() > lvl):

@@ -1,0 +1,95 @@
+"""Mesh export of a *fitted* field: dataset of a sphere → fit → marching cubes → Chamfer to the true sphere."""
+import numpy as np
+import pytest
+import trimesh
+
+from npr_mi.cli import main
+from npr_mi.data import DatasetConfig, make_dataset
+from npr_mi.field.config import preset
+from npr_mi.field.export import auto_level, export_mesh, field_mesh, is_fitted
+from npr_mi.field.fit import fit
+from npr_mi.field.io import load_field
+from test_export import chamfer_to_sphere
+
+CENTRE, RADIUS = np.zeros(3), 0.8
+
+SCENE = f"""<scene version="3.0.0">
+    <integrator type="path"><integer name="max_depth" value="2"/>
+        <boolean name="hide_emitters" value="true"/></integrator>
+    <shape type="sphere"><float name="radius" value="{RADIUS}"/>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.45, 0.3"/></bsdf></shape>
+    <emitter type="directional"><vector name="direction" value="-0.4, -0.8, -0.45"/>
+        <rgb name="irradiance" value="3, 3, 3"/></emitter>
+    <emitter type="constant"><rgb name="radiance" value="0.25, 0.25, 0.25"/></emitter>
+</scene>
+"""
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    root = tmp_path_factory.mktemp("export_fitted")
+    scene = root / "ball.xml"
+    scene.write_text(SCENE)
+    ds = make_dataset(scene, root / "ds", DatasetConfig(views=16, test_views=1, res=64, spp=64),
+                      lines=False)
+    # the smallest settings found to reach the target: a 64³ final grid, and less noise in the images
+    # (64 spp) and in the steps (large batches, low σ rate, strong decay) than the fast preset
+    cfg = preset("fast", resolutions=(32, 64), iterations=(40, 40), batch_rays=8192, lr_sigma=2.0,
+                 lr_decay_per_stage=0.25)
+    out = root / "fit.npz"
+    fit(ds, out, config=cfg)
+    return out
+
+
+def _sphere_volume(r):
+    return 4.0 / 3.0 * np.pi * r ** 3
+
+
+def test_fitted_sphere_mesh_is_within_one_percent_of_the_radius(fitted, tmp_path):
+    field = load_field(fitted)
+    assert is_fitted(field)
+    info = export_mesh(field, tmp_path / "ball.ply")
+    m = trimesh.load(tmp_path / "ball.ply", process=False)
+    assert info["faces"] == len(m.faces) > 1000
+    assert m.is_watertight
+    assert m.volume > 0  # faces oriented outwards
+    assert abs(m.volume / _sphere_volume(RADIUS) - 1) < 0.05
+    assert chamfer_to_sphere(m, CENTRE, RADIUS) < 0.01 * RADIUS
+    # the fitted σ does not saturate: the half-interior level carves the sphere well inside
+    half = auto_level(field.sigma)
+    assert info["level"] == pytest.approx(auto_level(field.sigma, field.voxel_size, fitted=True))
+    assert info["level"] < 0.25 * half
+    v, f, _, _ = field_mesh(field, half)
+    assert chamfer_to_sphere(trimesh.Trimesh(v, f, process=False), CENTRE, RADIUS) > 0.02 * RADIUS
+
+
+def test_export_mesh_verb_writes_the_same_mesh(fitted, tmp_path, capsys):
+    ply = tmp_path / "cli" / "ball.ply"
+    ply.parent.mkdir()
+    assert main(["--quiet", "export-mesh", str(fitted), str(ply)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    m = trimesh.load(ply, process=False)
+    ref = export_mesh(load_field(fitted), tmp_path / "api.ply")
+    assert len(m.vertices) == ref["vertices"] and len(m.faces) == ref["faces"]
+    assert m.is_watertight and m.volume > 0
+    assert chamfer_to_sphere(m, CENTRE, RADIUS) < 0.01 * RADIUS
+    # an explicit level is honoured: a deep level gives a smaller mesh
+    deep = tmp_path / "cli" / "deep.ply"
+    assert main(["--quiet", "export-mesh", str(fitted), str(deep), "--level", "30"]) == 0
+    assert 0 < trimesh.load(deep, process=False).volume < m.volume
+
+
+def test_export_mesh_verb_rejects_bad_input(fitted, tmp_path, capsys):
+    out = tmp_path / "o.ply"
+    missing = tmp_path / "missing.npz"
+    assert main(["--quiet", "export-mesh", str(missing), str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(missing) in err[0]
+    for bad in ("abc", "-1", "1e9"):
+        assert main(["--quiet", "export-mesh", str(fitted), str(out), "--level", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "level" in err[0], (bad, err)
+    assert main(["--quiet", "export-mesh", str(fitted), str(tmp_path / "o.xyz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "o.xyz" in err[0]
+    assert list(tmp_path.iterdir()) == []  # nothing half written
