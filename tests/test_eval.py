@@ -11,16 +11,9 @@ from npr_mi.field.config import preset
 from npr_mi.field.fit import checkpoint_path, fit, fit_data
 from npr_mi.field.io import load_field
 
-SCENE = """<scene version="3.0.0">
-    <integrator type="path"><integer name="max_depth" value="2"/>
-        <boolean name="hide_emitters" value="true"/></integrator>
-    <shape type="sphere"><float name="radius" value="0.8"/>
-        <bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.45, 0.3"/></bsdf></shape>
-    <emitter type="directional"><vector name="direction" value="-0.4, -0.8, -0.45"/>
-        <rgb name="irradiance" value="3, 3, 3"/></emitter>
-    <emitter type="constant"><rgb name="radiance" value="0.25, 0.25, 0.25"/></emitter>
-</scene>
-"""
+from helpers import sphere_scene_xml
+
+SCENE = sphere_scene_xml(0.8)
 
 REPORT_KEYS = {"psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "mask_iou",
                "render_ms_per_frame", "fit_seconds", "settings"}

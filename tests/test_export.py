@@ -2,26 +2,12 @@
 import numpy as np
 import pytest
 import trimesh
-from scipy.spatial import cKDTree
 
 from npr_mi.field import Field
 from npr_mi.field.export import auto_level, export_mesh, field_mesh
 from npr_mi.field.voxelize import field_from_sdf, sphere_sdf
 
-
-def chamfer_to_sphere(mesh, centre, radius, n=4000, seed=0):
-    """Symmetric Chamfer distance between a mesh and an analytic sphere.
-
-    The mesh is sampled 25x more densely than the sphere so that the
-    sphere-to-mesh term measures the surface, not the sample spacing.
-    """
-    pts, _ = trimesh.sample.sample_surface(mesh, 25 * n, seed=seed)
-    to_sphere = np.abs(np.linalg.norm(pts - centre, axis=1) - radius).mean()
-    rng = np.random.default_rng(seed)
-    s = rng.normal(size=(n, 3))
-    s = centre + radius * s / np.linalg.norm(s, axis=1, keepdims=True)
-    to_mesh = cKDTree(pts).query(s)[0].mean()
-    return 0.5 * (to_sphere + to_mesh)
+from helpers import chamfer_to_sphere
 
 
 def test_sphere_field_exports_closed_outward_sphere(tmp_path):

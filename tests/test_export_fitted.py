@@ -9,20 +9,12 @@ from npr_mi.field.config import preset
 from npr_mi.field.export import auto_level, export_mesh, field_mesh, is_fitted
 from npr_mi.field.fit import fit
 from npr_mi.field.io import load_field
-from test_export import chamfer_to_sphere
+
+from helpers import chamfer_to_sphere, sphere_scene_xml
 
 CENTRE, RADIUS = np.zeros(3), 0.8
 
-SCENE = f"""<scene version="3.0.0">
-    <integrator type="path"><integer name="max_depth" value="2"/>
-        <boolean name="hide_emitters" value="true"/></integrator>
-    <shape type="sphere"><float name="radius" value="{RADIUS}"/>
-        <bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.45, 0.3"/></bsdf></shape>
-    <emitter type="directional"><vector name="direction" value="-0.4, -0.8, -0.45"/>
-        <rgb name="irradiance" value="3, 3, 3"/></emitter>
-    <emitter type="constant"><rgb name="radiance" value="0.25, 0.25, 0.25"/></emitter>
-</scene>
-"""
+SCENE = sphere_scene_xml(RADIUS)
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,33 @@
+"""Shared test fixtures' building blocks: a tiny sphere scene and a Chamfer distance to a sphere."""
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+
+def sphere_scene_xml(radius: float = 0.8) -> str:
+    """A diffuse sphere at the origin under a sun and constant ambient (Mitsuba 3 XML)."""
+    return f"""<scene version="3.0.0">
+    <integrator type="path"><integer name="max_depth" value="2"/>
+        <boolean name="hide_emitters" value="true"/></integrator>
+    <shape type="sphere"><float name="radius" value="{radius}"/>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.45, 0.3"/></bsdf></shape>
+    <emitter type="directional"><vector name="direction" value="-0.4, -0.8, -0.45"/>
+        <rgb name="irradiance" value="3, 3, 3"/></emitter>
+    <emitter type="constant"><rgb name="radiance" value="0.25, 0.25, 0.25"/></emitter>
+</scene>
+"""
+
+
+def chamfer_to_sphere(mesh, centre, radius, n=4000, seed=0):
+    """Symmetric Chamfer distance between a mesh and an analytic sphere.
+
+    The mesh is sampled 25x more densely than the sphere so that the
+    sphere-to-mesh term measures the surface, not the sample spacing.
+    """
+    pts, _ = trimesh.sample.sample_surface(mesh, 25 * n, seed=seed)
+    to_sphere = np.abs(np.linalg.norm(pts - centre, axis=1) - radius).mean()
+    rng = np.random.default_rng(seed)
+    s = rng.normal(size=(n, 3))
+    s = centre + radius * s / np.linalg.norm(s, axis=1, keepdims=True)
+    to_mesh = cKDTree(pts).query(s)[0].mean()
+    return 0.5 * (to_sphere + to_mesh)
