@@ -82,7 +82,7 @@ def _dataset_options(sp, defaults):
     sp.add_argument("--test-views", type=int, default=defaults.test_views,
                     help="test views, consecutive frames of an orbit (default %(default)s)")
     sp.add_argument("--res", type=int, default=defaults.res, help="image width and height (default %(default)s)")
-    sp.add_argument("--spp", type=int, default=defaults.spp, help="path-tracing samples per pixel, rounded up to a square for the stratified sampler (default %(default)s)")
+    sp.add_argument("--spp", type=int, default=defaults.spp, help="path-tracing samples per pixel, rounded to the nearest square for the stratified sampler (default %(default)s)")
     sp.add_argument("--seed", type=int, default=defaults.seed, help="seed of cameras and renders (default %(default)s)")
     sp.add_argument("--max-depth", type=int, default=defaults.max_depth,
                     help="path length of the path tracer (default %(default)s: one indirect bounce)")

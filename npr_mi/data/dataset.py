@@ -103,8 +103,8 @@ class DatasetConfig:
     res : int
         Image width and height in pixels (>= 8).
     spp : int
-        Path-tracing samples per pixel (>= 1), rounded up to a square for the
-        stratified sampler (128 -> 144, see :class:`~npr_mi.data.render.ViewRenderer`).
+        Path-tracing samples per pixel (>= 1), rounded to the nearest square for
+        the stratified sampler (128 -> 121, see :class:`~npr_mi.data.render.ViewRenderer`).
     seed : int
         Seeds the camera placement and the renders (>= 0).
     max_depth : int
