@@ -46,7 +46,7 @@ from pathlib import Path
 from .utils import atomic_path
 
 #: Version of the keys: bump it when what a key covers changes.
-KEY_VERSION = 1
+KEY_VERSION = 2
 DATASET_DIR = "dataset"
 DATASET_KEY = "dataset.key.json"
 FIT_FILE = "fit.npz"
