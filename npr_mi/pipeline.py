@@ -257,6 +257,12 @@ def _write_key(path: Path, record: dict) -> None:
         tmp.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
 
 
+def _up_to_date(key_file: Path, key: str, stamp) -> bool:
+    """True when ``key_file`` records ``key`` for an output whose current stamp is ``stamp``."""
+    rec = _read_key(key_file)
+    return stamp is not None and rec.get("key") == key and rec.get("stamp") == stamp
+
+
 def _dataset_stamp(ds: Path) -> str | None:
     meta = ds / "meta.json"
     if not meta.is_file() or not all((ds / f"transforms_{s}.json").is_file() for s in ("train", "test")):
@@ -310,9 +316,7 @@ def ensure_dataset(scene, out_root, settings=None, lines: bool = True, force: bo
     key = dataset_key(scene, cfg, lines=lines)
     ds = root / DATASET_DIR
     kf = root / DATASET_KEY
-    rec = _read_key(kf)
-    stamp = _dataset_stamp(ds)
-    if not force and rec.get("key") == key and stamp is not None and rec.get("stamp") == stamp:
+    if not force and _up_to_date(kf, key, _dataset_stamp(ds)):
         return Stage(ds, key, True)
     if ds.exists():
         if not ds.is_dir():
@@ -379,9 +383,7 @@ def ensure_fit(dataset_dir, preset="default", out_root=None, config=None, seed: 
     key = fit_key(ds, cfg, seed=seed, specular=specular, hide_lights=hide_lights)
     out = root / FIT_FILE
     kf = root / FIT_KEY
-    rec = _read_key(kf)
-    stamp = _file_stamp(out)
-    if not force and rec.get("key") == key and stamp is not None and rec.get("stamp") == stamp:
+    if not force and _up_to_date(kf, key, _file_stamp(out)):
         return Stage(out, key, True)
     if kf.exists():
         kf.unlink()

@@ -4,6 +4,15 @@ import trimesh
 from scipy.spatial import cKDTree
 
 
+def sphere_dataset(root, config, radius: float = 0.8):
+    """Render the sphere scene of :func:`sphere_scene_xml` into ``root/ds`` (no line maps)."""
+    from npr_mi.data import make_dataset
+
+    scene = root / "ball.xml"
+    scene.write_text(sphere_scene_xml(radius))
+    return make_dataset(scene, root / "ds", config, lines=False)
+
+
 def sphere_scene_xml(radius: float = 0.8) -> str:
     """A diffuse sphere at the origin under a sun and constant ambient (Mitsuba 3 XML)."""
     return f"""<scene version="3.0.0">

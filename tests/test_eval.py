@@ -5,15 +5,14 @@ import numpy as np
 import pytest
 
 from npr_mi.cli import main
-from npr_mi.data import DatasetConfig, make_dataset
+from npr_mi.data import DatasetConfig
 from npr_mi.eval import evaluate
 from npr_mi.field.config import preset
 from npr_mi.field.fit import checkpoint_path, fit, fit_data
 from npr_mi.field.io import load_field
 
-from helpers import sphere_scene_xml
+from helpers import sphere_dataset
 
-SCENE = sphere_scene_xml(0.8)
 
 REPORT_KEYS = {"psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "mask_iou",
                "render_ms_per_frame", "fit_seconds", "settings"}
@@ -22,10 +21,7 @@ REPORT_KEYS = {"psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_er
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("evalds")
-    scene = root / "ball.xml"
-    scene.write_text(SCENE)
-    ds = make_dataset(scene, root / "ds", DatasetConfig(views=8, test_views=2, res=32, spp=8),
-                      lines=False)
+    ds = sphere_dataset(root, DatasetConfig(views=8, test_views=2, res=32, spp=8))
     cfg = preset("fast", resolutions=(16, 32), iterations=(30, 30), batch_rays=2048)
     out = root / "fit.npz"
     res = fit(ds, out, config=cfg)

@@ -4,26 +4,21 @@ import pytest
 import trimesh
 
 from npr_mi.cli import main
-from npr_mi.data import DatasetConfig, make_dataset
+from npr_mi.data import DatasetConfig
 from npr_mi.field.config import preset
 from npr_mi.field.export import auto_level, export_mesh, field_mesh, is_fitted
 from npr_mi.field.fit import fit
 from npr_mi.field.io import load_field
 
-from helpers import chamfer_to_sphere, sphere_scene_xml
+from helpers import chamfer_to_sphere, sphere_dataset
 
 CENTRE, RADIUS = np.zeros(3), 0.8
-
-SCENE = sphere_scene_xml(RADIUS)
 
 
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory):
     root = tmp_path_factory.mktemp("export_fitted")
-    scene = root / "ball.xml"
-    scene.write_text(SCENE)
-    ds = make_dataset(scene, root / "ds", DatasetConfig(views=16, test_views=1, res=64, spp=64),
-                      lines=False)
+    ds = sphere_dataset(root, DatasetConfig(views=16, test_views=1, res=64, spp=64), radius=RADIUS)
     # the smallest settings found to reach the target: a 64³ final grid, and less noise in the images
     # (64 spp) and in the steps (large batches, low σ rate, strong decay) than the fast preset
     cfg = preset("fast", resolutions=(32, 64), iterations=(40, 40), batch_rays=8192, lr_sigma=2.0,

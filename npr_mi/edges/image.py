@@ -107,6 +107,17 @@ def _check_method(method):
         raise ValueError(f"method: expected 'sobel' or 'canny', got {method!r}")
 
 
+def _canny_params(kind: str, sigma, low, high) -> tuple[float, float, float]:
+    """Canny's ``sigma, low, high`` for ``kind`` ("depth" or "normal"): arguments over :data:`DEFAULTS`."""
+    p = DEFAULTS[(kind, "canny")]
+    s = p["sigma"] if sigma is None else float(sigma)
+    lo = p["low"] if low is None else float(low)
+    hi = p["high"] if high is None else float(high)
+    if not (s >= 0 and 0 <= lo <= hi):
+        raise ValueError(f"sigma/low/high: need sigma >= 0 and 0 <= low <= high, got {s}, {lo}, {hi}")
+    return s, lo, hi
+
+
 def depth_edges(depth, mask=None, method: str = "sobel", threshold: float | None = None,
                 sigma: float | None = None, low: float | None = None, high: float | None = None,
                 margin: float = 1.0, side: str = "object") -> np.ndarray:
@@ -150,12 +161,7 @@ def depth_edges(depth, mask=None, method: str = "sobel", threshold: float | None
         if side == "object":
             e &= m
         return e
-    p = DEFAULTS[("depth", "canny")]
-    s = p["sigma"] if sigma is None else float(sigma)
-    lo = p["low"] if low is None else float(low)
-    hi = p["high"] if high is None else float(high)
-    if not (s >= 0 and 0 <= lo <= hi):
-        raise ValueError(f"sigma/low/high: need sigma >= 0 and 0 <= low <= high, got {s}, {lo}, {hi}")
+    s, lo, hi = _canny_params("depth", sigma, low, high)
     return feature.canny(dn, sigma=s, low_threshold=lo, high_threshold=hi, mode="nearest")
 
 
@@ -217,12 +223,7 @@ def normal_edges(normal, mask=None, method: str = "sobel", threshold: float | No
 
             e = _thin(e)
     else:
-        p = DEFAULTS[("normal", "canny")]
-        s = p["sigma"] if sigma is None else float(sigma)
-        lo = p["low"] if low is None else float(low)
-        hi = p["high"] if high is None else float(high)
-        if not (s >= 0 and 0 <= lo <= hi):
-            raise ValueError(f"sigma/low/high: need sigma >= 0 and 0 <= low <= high, got {s}, {lo}, {hi}")
+        s, lo, hi = _canny_params("normal", sigma, low, high)
         e = np.zeros(m.shape, bool)
         for c in range(3):
             e |= feature.canny(n[..., c], sigma=s, low_threshold=lo, high_threshold=hi, mode="nearest")
