@@ -286,3 +286,80 @@ def test_checkpoint_path_and_config_validation(tmp_path):
         FitData([], np.zeros((4, 4, 4)), [], [-1] * 3, [1] * 3)
     with pytest.raises(ValueError, match="cameras"):
         FitData([], np.zeros((1, 4, 4, 4)), [], [-1] * 3, [1] * 3)
+
+
+# ------------------------------------------------- normals, refinement ---
+def _angles_on_sphere(normal, res, lo, hi, r):
+    """Mean angle (degrees) between a normal grid and the radial direction over a shell of voxels."""
+    ax = lo[0] + (np.arange(res) + 0.5) * (hi[0] - lo[0]) / res
+    z, y, x = np.meshgrid(ax, ax, ax, indexing="ij")
+    p = np.stack([x, y, z], -1)
+    rad = np.linalg.norm(p, axis=-1)
+    shell = np.abs(rad - r) < 1.5 * (hi[0] - lo[0]) / res
+    radial = p[shell] / rad[shell][:, None]
+    n = normal[shell]
+    cos = np.sum(n * radial, -1) / np.maximum(np.linalg.norm(n, axis=-1), 1e-9)
+    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))).mean())
+
+
+def test_saturated_occupancy_normals_ignore_density_inside():
+    from npr_mi.field.fit import smoothed_normals
+
+    res, r = 40, 0.6
+    lo, hi = np.full(3, -1.0), np.full(3, 1.0)
+    ax = lo[0] + (np.arange(res) + 0.5) * 2.0 / res
+    z, y, x = np.meshgrid(ax, ax, ax, indexing="ij")
+    rad = np.sqrt(x * x + y * y + z * z)
+    h = 2.0 / res
+    ramp = np.clip((r - rad) / (3 * h) + 0.5, 0.0, 1.0)  # a three-voxel ramp, as fits leave it
+    # an opaque interior whose density the images do not constrain: 40 .. 200, blotchy
+    from scipy import ndimage
+
+    blot = ndimage.gaussian_filter(np.random.default_rng(0).normal(size=rad.shape), 1.5)
+    inside = rad < r - 1.5 * h
+    sigma = np.clip(80.0 * ramp + 40.0 * np.clip(blot / blot.std(), -1, 3) * inside, 0, None)
+    raw = _angles_on_sphere(smoothed_normals(sigma, 1.5), res, lo, hi, r)
+    sat = _angles_on_sphere(smoothed_normals(sigma, 1.5, sigma_sat=20.0), res, lo, hi, r)
+    assert sat < 1.5, sat               # the ramp alone decides the normal (measured 0.65°)
+    assert raw > 3.0 * sat, (raw, sat)  # the blotches bend raw-σ normals (measured 4.3°)
+    with pytest.raises(ValueError, match="sigma_sat"):
+        smoothed_normals(sigma, 1.0, sigma_sat=0.0)
+    empty = smoothed_normals(np.zeros((6, 6, 6)), 1.0, sigma_sat=20.0)
+    assert np.all(empty == 0.0)  # no gradient: zero entries (renderers fall back to −d)
+
+
+def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, tmp_path):
+    from npr_mi.field.fit import has_learned_normals, model_from_field, smoothed_normals
+
+    cfg = _tiny(refine_iterations=4)
+    ck = tmp_path / "r.ckpt.npz"
+    part = fit_field(sphere_data, cfg, seed=2, checkpoint=ck, stop_after_stage=1)
+    res = fit_field(sphere_data, cfg, seed=2, checkpoint=ck, resume=True)
+    assert [s["kind"] for s in res.stats] == ["grid", "grid", "refine"]
+    np.testing.assert_array_equal(res.params["sigma"], part.params["sigma"])  # σ frozen
+    assert np.abs(res.params["albedo"] - part.params["albedo"]).max() > 1e-4  # albedo refitted
+    expect = smoothed_normals(part.params["sigma"][..., 0], 16 * cfg.normal_grid_blur / 64,
+                              cfg.normal_sigma_sat)
+    np.testing.assert_array_equal(res.field.normal, expect)  # lr_normal 0: the grid stays fixed
+    assert has_learned_normals(res.field) and res.model.learned_normals
+    assert "normal" in res.model.needed_params()
+    assert model_from_field(res.field).learned_normals
+    # uninterrupted run: the same field
+    full = fit_field(sphere_data, cfg, seed=2)
+    for k, v in full.params.items():
+        np.testing.assert_allclose(res.params[k], v, rtol=1e-3, atol=1e-3 * max(1.0, np.abs(v).max()),
+                                   err_msg=k)
+    # a learned grid (TensoIR-style) moves, stays finite, and is what the field stores
+    learned = fit_field(sphere_data, cfg.replace(lr_normal=0.05), seed=2)
+    assert np.all(np.isfinite(learned.field.normal))
+    assert np.abs(learned.field.normal - expect).max() > 1e-3
+    assert learned.field.meta["normal_source"] == "learned"
+    # without the stage the fit shades with −∇σ
+    plain = fit_field(sphere_data, _tiny(), seed=2)
+    assert not has_learned_normals(plain.field) and not plain.model.learned_normals
+    with pytest.raises(ValueError, match="refine_iterations"):
+        FitConfig(refine_iterations=-1)
+    with pytest.raises(ValueError, match="refine_iterations"):
+        FitConfig(refine_iterations=3, normal_grid_blur=0.0)
+    with pytest.raises(ValueError, match="normal_sigma_sat"):
+        FitConfig(normal_sigma_sat=0.0)

@@ -37,6 +37,10 @@ class LossWeights:
         ``Σ_i w_i max(0, n_i · ω)²`` over the samples of a ray (ω the ray direction).
     entropy : float
         Binary entropy of the ray opacity, pushing it towards 0 or 1.
+    normal_prior : float
+        Refinement stage with a learned normal grid (``lr_normal > 0``): mean squared
+        distance of the grid to the smoothed-σ normals it starts from (TensoIR's
+        predicted-normal term).
     """
 
     photometric: float = 1.0
@@ -45,6 +49,7 @@ class LossWeights:
     tv_albedo: float = 1e-3
     normal: float = 1e-3
     entropy: float = 1e-3
+    normal_prior: float = 1.0
 
 
 @dataclass
@@ -74,9 +79,23 @@ class FitConfig:
     hull_carve : bool
         Keep σ at zero outside the (dilated) visual hull throughout the fit (no floaters).
     normal_grid_blur : float
-        Store a normal grid from the gradient of σ smoothed by a Gaussian of this many
-        voxels of a 64³ grid (scaled with the final resolution: 2 voxels at 128³); 0: no
-        normal grid (renderers then use σ's cubic gradient).
+        Store a normal grid from the gradient of the saturated occupancy (see
+        ``normal_sigma_sat``) smoothed by a Gaussian of this many voxels of a 64³ grid
+        (scaled with the final resolution: 1.5 voxels at 128³); 0: no normal grid
+        (renderers then use σ's cubic gradient).
+    normal_sigma_sat : float
+        Density (per world unit) at which a voxel counts as fully occupied when the
+        normal grid is derived from σ (see :func:`npr_mi.field.fit.smoothed_normals`).
+    refine_iterations : int
+        After the last stage, this many steps of a shading-refinement stage: σ frozen, the
+        samples shaded with the field's normal grid (the smoothed occupancy's, see
+        ``normal_grid_blur``) instead of σ's finite differences, and albedo and roughness
+        fitted again to the photometric loss, so that they agree with the normals every
+        renderer uses.  0: no refinement.
+    lr_normal : float
+        Adam learning rate of the normal grid in the refinement stage; 0 keeps it fixed (no
+        gradient work).  Above 0 the grid is learned (TensoIR-style), held near its start by
+        ``weights.normal_prior``.
     specular : bool
         Fit a roughness grid and a specular lobe (forced off for diffuse-only datasets).
     fixed_f0 : float
@@ -116,10 +135,13 @@ class FitConfig:
     sigma_init: float = 40.0
     hull_threshold: float = 0.5
     hull_carve: bool = True
-    normal_grid_blur: float = 1.0
+    normal_grid_blur: float = 0.75
+    normal_sigma_sat: float = 20.0
+    refine_iterations: int = 0
+    lr_normal: float = 0.0
     specular: bool = True
     fixed_f0: float = 0.04
-    light_grid_res: int = 64
+    light_grid_res: int = 128
     shadow_refresh: int = 100
     ambient_occlusion: bool = False
     background: tuple = (1.0, 1.0, 1.0)
@@ -146,13 +168,19 @@ class FitConfig:
                              f"got {self.iterations}")
         if self.batch_rays < 1:
             raise ValueError(f"batch_rays: must be >= 1, got {self.batch_rays}")
+        if self.refine_iterations < 0:
+            raise ValueError(f"refine_iterations: must be >= 0, got {self.refine_iterations}")
+        if self.refine_iterations > 0 and self.normal_grid_blur <= 0:
+            raise ValueError("refine_iterations: needs normal_grid_blur > 0 (the grid it starts from)")
+        if not self.normal_sigma_sat > 0:
+            raise ValueError(f"normal_sigma_sat: must be > 0, got {self.normal_sigma_sat}")
         if self.step_scale <= 0:
             raise ValueError(f"step_scale: must be > 0, got {self.step_scale}")
         if len(self.background) != 3:
             raise ValueError(f"background: expected 3 values, got {self.background}")
         if self.sh_degree not in (0, 1, 2):
             raise ValueError(f"sh_degree: must be 0, 1 or 2, got {self.sh_degree}")
-        bad = set(self.frozen) - {"sigma", "albedo", "roughness", "sh", "env", "sun"}
+        bad = set(self.frozen) - {"sigma", "albedo", "roughness", "sh", "env", "sun", "normal"}
         if bad:
             raise ValueError(f"frozen: unknown parameter(s) {sorted(bad)}")
         for k, v in dataclasses.asdict(self.weights).items():
@@ -186,10 +214,10 @@ def preset(name: str = "default", **overrides) -> FitConfig:
     if name == "fast":
         cfg = FitConfig(preset="fast", resolutions=(32, 64), iterations=(150, 150), batch_rays=4096)
     elif name == "default":
-        cfg = FitConfig(preset="default")
+        cfg = FitConfig(preset="default", refine_iterations=60)
     elif name == "quality":
         cfg = FitConfig(preset="quality", resolutions=(32, 64, 128), iterations=(300, 400, 600),
-                        batch_rays=16384)
+                        batch_rays=16384, refine_iterations=150)
     else:
         raise ValueError(f"preset: expected one of {', '.join(PRESETS)}, got {name!r}")
     return cfg.replace(**overrides) if overrides else cfg

@@ -335,8 +335,15 @@ def _to_field(model: ShadingModel, params: dict, cfg: FitConfig, data: FitData, 
 
     sigma = params["sigma"][..., 0]
     diag = float(np.linalg.norm(data.bbox_max - data.bbox_min))
-    blur = cfg.normal_grid_blur * sigma.shape[0] / 64.0  # same world-space width at any resolution
-    normal = smoothed_normals(sigma, blur) if (cfg.normal_grid_blur > 0 and kind == "shaded") else None
+    if "normal" in params:  # the grid the refinement stage shaded with (learned if lr_normal > 0)
+        normal = params["normal"].astype(np.float32)
+        meta["normal_source"] = "learned" if cfg.lr_normal > 0 else "smoothed"
+        meta["shaded_with_normal_grid"] = True
+    elif cfg.normal_grid_blur > 0 and kind == "shaded":
+        normal = smoothed_normals(sigma, _normal_blur(cfg, sigma.shape[0]), cfg.normal_sigma_sat)
+        meta["normal_source"] = "smoothed"
+    else:
+        normal = None
     f = Field(data.bbox_min, data.bbox_max, sigma,
               albedo=params.get("albedo"), normal=normal,
               roughness=params["roughness"][..., 0] if "roughness" in params else None,
@@ -345,24 +352,35 @@ def _to_field(model: ShadingModel, params: dict, cfg: FitConfig, data: FitData, 
     return f
 
 
-def smoothed_normals(sigma: np.ndarray, blur: float) -> np.ndarray:
-    """Normal grid ``−∇(G_blur * σ) / |∇(G_blur * σ)|`` (Gaussian of ``blur`` voxels).
+def _normal_blur(cfg: FitConfig, res: int) -> float:
+    """Blur (voxels of a ``res`` grid) of the smoothed-σ normal grid: the same world width at any res."""
+    return cfg.normal_grid_blur * res / 64.0
 
-    Smoother than the trilinear or cubic gradient of the fitted σ: on spot at 64³
-    (blur 1) it measured ~9° against ~11° (cubic) and ~15° (trilinear) mean error;
-    at 128³ blur 2 gave 7.9°, blur 1 8.4°, blur 3 8.2° and the cubic gradient 10.5°.  Where
-    the gradient vanishes the entry is zero (renderers then fall back to −d).
+
+def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = None) -> np.ndarray:
+    """Normal grid ``−∇(G_blur * o) / |∇(G_blur * o)|`` of the occupancy ``o = min(σ/σ_sat, 1)``.
+
+    ``G_blur`` is a Gaussian of ``blur`` voxels.  Saturating σ first (``sigma_sat``, a density
+    per world unit; None: ``o = σ``) keeps the unconstrained density variations inside an
+    opaque object from bending the normals near its surface: on the fitted default-preset
+    spot (128³, blur 2) the test-view normal error fell from 7.6° (raw σ) to 5.7°
+    (``sigma_sat`` 20), on primitives (blur 1.5) from 9.0° to 6.9°.  The blur trades noise on
+    smooth surfaces against rounded creases.  Where the gradient vanishes the entry is zero
+    (renderers then fall back to −d).
     """
     if blur < 0:
         raise ValueError(f"blur: must be >= 0, got {blur}")
+    if sigma_sat is not None and not sigma_sat > 0:
+        raise ValueError(f"sigma_sat: must be > 0, got {sigma_sat}")
     s = np.nan_to_num(np.asarray(sigma, np.float64), nan=0.0, posinf=1e4, neginf=0.0)
-    s = np.clip(s, 0.0, 1e4)
+    s = np.clip(s, 0.0, 1e4) if sigma_sat is None else np.clip(s / sigma_sat, 0.0, 1.0)
     if blur > 0:
         s = ndimage.gaussian_filter(s, blur, mode="nearest")
     gz, gy, gx = np.gradient(s)
     g = np.stack([gx, gy, gz], axis=-1)
     n = np.linalg.norm(g, axis=-1, keepdims=True)
-    out = np.where(n > 1e-6, -g / np.maximum(n, 1e-6), 0.0)
+    tiny = 1e-6 if sigma_sat is None else 1e-9
+    out = np.where(n > tiny, -g / np.maximum(n, tiny), 0.0)
     return out.astype(np.float32)
 
 
@@ -426,18 +444,29 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
 
     w = cfg.weights
     lr0 = {"sigma": cfg.lr_sigma, "albedo": cfg.lr_albedo, "roughness": cfg.lr_roughness,
-           "sh": cfg.lr_sh, "env": cfg.lr_light, "sun_dir": cfg.lr_light, "sun_E": cfg.lr_light}
+           "sh": cfg.lr_sh, "env": cfg.lr_light, "sun_dir": cfg.lr_light, "sun_E": cfg.lr_light,
+           "normal": cfg.lr_normal}
     B = int(cfg.batch_rays)
-    for stage in range(start_stage, len(cfg.resolutions)):
+    n_grid_stages = len(cfg.resolutions)
+    refine_stage = kind == "shaded" and cfg.refine_iterations > 0
+    for stage in range(start_stage, n_grid_stages + int(refine_stage)):
         t_stage = time.perf_counter()
-        R = cfg.resolutions[stage]
+        refine = stage == n_grid_stages  # the shading-refinement stage (σ frozen)
+        R = cfg.resolutions[min(stage, n_grid_stages - 1)]
         params = _upsample(params, R)
-        decay = cfg.lr_decay_per_stage ** stage
+        decay = cfg.lr_decay_per_stage ** min(stage, n_grid_stages - 1)
+        normal0 = None
+        if refine:
+            normal0 = smoothed_normals(params["sigma"][..., 0], _normal_blur(cfg, R),
+                                       cfg.normal_sigma_sat)
+            if "normal" not in params:
+                params["normal"] = normal0
+        model.learned_normals = refine
         opt = mi.ad.Adam(lr=1.0)
         fixed = {}
         for k, v in params.items():
             key = "env" if k == "env" else ("sun" if k.startswith("sun") else k)
-            if key in frozen:
+            if key in frozen or (refine and k == "sigma") or (k == "normal" and cfg.lr_normal <= 0):
                 fixed[k] = _to_dr(k, v)
             else:
                 opt[k] = _to_dr(k, v)
@@ -447,10 +476,12 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         if hull is not None:
             carve = mi.TensorXf(_aligned(hull_mask(hull, R, dilate=2).astype(np.float32)[..., None]))
         model.refresh_shadows(cfg.light_grid_res)
-        n_it = cfg.iterations[stage]
+        n_it = cfg.refine_iterations if refine else cfg.iterations[stage]
+        N0 = mi.TensorXf(_aligned(normal0)) if normal0 is not None else None
         losses, mses = [], []
         δN = mi.Float(w.normal / B) if w.normal > 0 else None
-        bar = progress(range(n_it), desc=f"{desc} {R}³", leave=False)
+        bar = progress(range(n_it), desc=f"{desc} {R}³" + (" refine" if refine else ""),
+                       leave=False)
         for it in bar:
             rng = np.random.default_rng([seed, stage, it])
             idx = rng.integers(0, len(rays), B)
@@ -482,6 +513,10 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
             if w.tv_albedo > 0 and "albedo" in opt:
                 r2 = w.tv_albedo * _tv(opt["albedo"])
                 reg = r2 if reg is None else reg + r2
+            if "normal" in opt:
+                if w.normal_prior > 0:
+                    r2 = w.normal_prior * dr.mean(dr.square((opt["normal"] - N0).array))
+                    reg = r2 if reg is None else reg + r2
             if reg is not None:
                 dr.backward(reg)
             for k in opt.keys():
@@ -494,6 +529,8 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
             for k in ("albedo", "roughness"):
                 if k in opt:
                     opt[k] = dr.clip(opt[k], 0.0, 1.0)
+            if "normal" in opt:
+                opt["normal"] = dr.clip(opt["normal"], -1.0, 1.0)
             model.set_params({k: opt[k] for k in opt.keys()})
             lv, mv = float(loss[0]), float(mse[0])
             losses.append(lv)
@@ -506,6 +543,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         seconds = time.perf_counter() - t_stage
         tail = mses[-max(1, min(20, len(mses))):] if mses else [float("nan")]
         entry = {"stage": stage, "resolution": R, "iterations": n_it, "seconds": seconds,
+                 "kind": "refine" if refine else "grid",
                  "loss": float(np.mean(losses[-20:])) if losses else float("nan"),
                  "loss_first": float(losses[0]) if losses else float("nan"),
                  "psnr": float(-10 * math.log10(max(float(np.mean(tail)), 1e-10)))}
@@ -513,11 +551,13 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         if ck is not None:
             _save_checkpoint(ck, stage, params, cfg, seed, digest, kind, stats)
         if callback is not None:
+            model.learned_normals = "normal" in params
             model.set_params({k: _to_dr(k, v) for k, v in params.items()})
             model.refresh_shadows(cfg.light_grid_res)
             callback(stage, _to_field(model, params, cfg, data, seed, stats, kind), model, entry)
         if stop_after_stage is not None and stage >= stop_after_stage:
             break
+    model.learned_normals = "normal" in params
     model.set_params({k: _to_dr(k, v) for k, v in params.items()})
     model.refresh_shadows(cfg.light_grid_res)
     field = _to_field(model, params, cfg, data, seed, stats, kind)
@@ -552,6 +592,12 @@ def save_fit(field: Field, path) -> None:
     save_field(field, path)
 
 
+def has_learned_normals(field: Field) -> bool:
+    """Whether ``field``'s fit shaded with its normal grid (the refinement stage), so that its
+    model renders with that grid rather than with −∇σ."""
+    return field.normal is not None and bool((field.meta or {}).get("shaded_with_normal_grid"))
+
+
 def model_params_from_field(field: Field) -> dict:
     """Parameters (numpy, model layout) of a fitted field."""
     p = {"sigma": np.asarray(field.sigma, np.float32)[..., None]}
@@ -559,6 +605,8 @@ def model_params_from_field(field: Field) -> dict:
         p["albedo"] = np.asarray(field.albedo, np.float32)
     if field.roughness is not None:
         p["roughness"] = np.asarray(field.roughness, np.float32)[..., None]
+    if has_learned_normals(field):
+        p["normal"] = np.asarray(field.normal, np.float32)
     for k in ("env", "sun_dir", "sun_E"):
         if k in field.meta:
             p[k] = np.asarray(field.meta[k], np.float32)
@@ -583,6 +631,7 @@ def model_from_field(field: Field, lights=None, background=None) -> ShadingModel
                          sh_degree=m.get("sh_degree", 2), fit_sun="sun_dir" in m,
                          background=bg)
     model.ambient_occlusion = bool(m.get("fit_config", {}).get("ambient_occlusion", False))
+    model.learned_normals = has_learned_normals(field)
     params = model_params_from_field(field)
     model.set_params({k: _to_dr(k, v) for k, v in params.items()
                       if k in model.needed_params()})

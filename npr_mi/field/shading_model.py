@@ -5,7 +5,8 @@ Two kinds:
 ``shaded`` (inverse rendering)
     ``c = ρ · (Σ_k E_k max(n·l_k, 0) V_k / π + L_a + E_sh(n) / π) + Σ_k f_s(n, l_k, ω_o; r) E_k max(n·l_k, 0) V_k``
     with albedo ρ, normals ``n = −∇σ/|∇σ|`` (central differences of the
-    trilinear σ grid), the dataset's lights ``k`` (directional irradiance or point
+    trilinear σ grid) or, once a ``normal`` grid parameter is set, the normalised
+    trilinear lookup of that learned grid (the normal-refinement stage), the dataset's lights ``k`` (directional irradiance or point
     intensity / r²) shadowed by the transmittance ``V_k`` toward the light (a grid,
     refreshed from the current σ), constant ambient radiance ``L_a`` (casts no
     shadow, so no shadow grid), an optional SH environment ``E_sh`` for unknown
@@ -26,12 +27,13 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..jit import safe_normalize
 from .sh import sh_basis, sh_count, sh_irradiance
 
 #: Upper clamp of the density read from the grid (keeps σ·δ finite).
 SIGMA_MAX = 1e6
 
-GRID_PARAMS = ("sigma", "albedo", "roughness", "sh")
+GRID_PARAMS = ("sigma", "albedo", "roughness", "sh", "normal")
 KINDS = ("shaded", "emissive")
 
 
@@ -136,6 +138,7 @@ class ShadingModel:
         self.shadow: dict = {}  # light index (or 'sun') -> mi.Texture3f of transmittance
         self.shadow_offset = 1.5  # voxels along n at which shadows are looked up
         self.ambient_occlusion = False  # occlusion grid for the constant ambient (off: no march)
+        self.learned_normals = False  # shade with the ``normal`` grid parameter instead of −∇σ
 
     # --- parameters -------------------------------------------------------
     @property
@@ -164,6 +167,8 @@ class ShadingModel:
         if self.kind == "emissive":
             return ("sigma", "sh")
         names = ["sigma", "albedo"]
+        if self.learned_normals:
+            names.append("normal")
         if self.specular:
             names.append("roughness")
         if self.unknown_lights:
@@ -184,6 +189,18 @@ class ShadingModel:
         return dr.minimum(dr.fmax(v, 0.0), SIGMA_MAX)
 
     def normal_local(self, u, wo, active=True):
+        """Unit normal at local coordinates ``u``; ``wo`` where it is undefined.
+
+        The learned ``normal`` grid when :attr:`learned_normals` is set (trilinear, then
+        normalised), else −∇σ/|∇σ| by central differences of the trilinear σ.
+        """
+        if self.learned_normals:
+            v = self._tex["normal"].eval(u, active=active)
+            n, _ = safe_normalize(mi.Vector3f(v[0], v[1], v[2]), wo)
+            return n
+        return self.gradient_normal_local(u, wo, active)
+
+    def gradient_normal_local(self, u, wo, active=True):
         """Unit normal −∇σ/|∇σ| by central differences; ``wo`` where ∇σ vanishes."""
         vs = self.voxel_size
         ext = self.bbox_max - self.bbox_min

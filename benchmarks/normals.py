@@ -1,0 +1,151 @@
+"""Normal estimators of a fitted field: build time against test-view normal error.
+
+For each fitted field (default: the ``make demo`` fits ``out/demo``, ``out/fandisk`` and
+``out/primitives``, each with its ``dataset/``) and, as the representation's floor, the
+mesh of the scene voxelised at the same resolution, this measures the mean angular error of
+the normal AOV over the ground-truth foreground of the 16 test views for:
+
+* ``cubic`` — the gradient of σ's cubic B-spline (no normal grid);
+* ``raw:B`` — the normal grid of σ smoothed by a Gaussian of ``B`` voxels;
+* ``sat:S:B`` — the grid of the saturated occupancy ``min(σ/S, 1)`` smoothed by ``B`` voxels
+  (what fits store, see :func:`npr_mi.field.fit.smoothed_normals`).
+
+The error is split into pixels within 2 px of a ground-truth silhouette/border line, of a
+crease line, and the rest.  Writes ``benchmarks/results/normals.json`` and ``normals.png``.
+
+Run: ``python benchmarks/normals.py [--fits out/demo:spot out/fandisk:fandisk ...]``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("NPR_MI_QUIET", "1")
+
+import numpy as np  # noqa: E402
+from scipy import ndimage  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import mitsuba as mi  # noqa: E402
+
+import npr_mi  # noqa: E402,F401
+from npr_mi.data import load_dataset  # noqa: E402
+from npr_mi.field.fit import smoothed_normals  # noqa: E402
+from npr_mi.field.io import load_field  # noqa: E402
+from npr_mi.field.render import render_aovs  # noqa: E402
+from npr_mi.field.voxelize import field_from_mesh  # noqa: E402
+from npr_mi.utils import atomic_path  # noqa: E402
+
+OUT = ROOT / "benchmarks" / "results"
+VARIANTS = ["cubic", "raw:1", "raw:1.5", "raw:2", "sat:10:1.5", "sat:20:1", "sat:20:1.5",
+            "sat:20:2", "sat:40:1.5"]
+
+
+def _grid(field, sigma, variant):
+    if variant == "cubic":
+        return None
+    parts = variant.split(":")
+    if parts[0] == "raw":
+        return smoothed_normals(sigma, float(parts[1]))
+    return smoothed_normals(sigma, float(parts[2]), sigma_sat=float(parts[1]))
+
+
+def _errors(field, ds, views):
+    """Mean normal error (degrees) over the foreground, near silhouettes, near creases, elsewhere."""
+    acc = {k: [] for k in ("all", "silhouette", "crease", "rest")}
+    for i in range(views):
+        aov = render_aovs(field, ds.cameras[i], aovs=("normal",))
+        g = ds.gt[i]
+        n, ng, fg = aov["normal"], g["normal"], g["mask"] > 0.5
+        cos = np.sum(n * ng, -1) / np.maximum(np.linalg.norm(n, axis=-1) * np.linalg.norm(ng, axis=-1), 1e-9)
+        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        none = np.zeros_like(fg)
+        sil = ndimage.binary_dilation(g.get("silhouette", none) | g.get("border", none), iterations=2)
+        cr = ndimage.binary_dilation(g.get("crease", none), iterations=2) & ~sil
+        acc["all"].append(ang[fg])
+        acc["silhouette"].append(ang[fg & sil])
+        acc["crease"].append(ang[fg & cr])
+        acc["rest"].append(ang[fg & ~sil & ~cr])
+    out = {}
+    for k, v in acc.items():
+        v = np.concatenate(v)
+        out[k] = float(v.mean()) if v.size else None
+        out[k + "_share"] = float(v.size / max(1, sum(len(a) for a in acc["all"])))
+    return out
+
+
+def run(fits, views: int):
+    rows = []
+    for spec in fits:
+        folder, scene = spec.split(":")
+        folder = Path(folder)
+        ds = load_dataset(folder / "dataset", "test")
+        n = min(views, len(ds.cameras))
+        fitted = load_field(folder / "fit.npz")
+        mesh = field_from_mesh(mi.load_file(str(ROOT / "scenes" / f"{scene}.xml")), fitted.bbox_min,
+                               fitted.bbox_max, res=fitted.resolution[0], sigma_max=200.0)
+        for source, field in (("fit", fitted), ("mesh", mesh)):
+            sigma = field.sigma
+            for variant in VARIANTS:
+                t0 = time.perf_counter()
+                field.normal = _grid(field, sigma, variant)
+                build = time.perf_counter() - t0
+                field.invalidate()
+                t0 = time.perf_counter()
+                err = _errors(field, ds, n)
+                row = {"scene": scene, "source": source, "variant": variant, "build_s": build,
+                       "eval_s": time.perf_counter() - t0, **err}
+                rows.append(row)
+                print(f"{scene:10s} {source:4s} {variant:11s} {err['all']:6.2f}°  "
+                      f"(silhouette {err['silhouette']:.1f}, crease {err['crease'] or 0:.1f}, "
+                      f"rest {err['rest']:.2f})  build {build:.2f} s", flush=True)
+    return rows
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = sorted({r["scene"] for r in rows})
+    fig, axes = plt.subplots(1, len(scenes), figsize=(4.5 * len(scenes), 3.6), squeeze=False)
+    for ax, sc in zip(axes[0], scenes):
+        for source, mark in (("fit", "o"), ("mesh", "x")):
+            rr = [r for r in rows if r["scene"] == sc and r["source"] == source]
+            ax.plot(range(len(rr)), [r["all"] for r in rr], mark + "-", label=source)
+            ax.set_xticks(range(len(rr)), [r["variant"] for r in rr], rotation=60, fontsize=7)
+        ax.set_title(sc)
+        ax.set_ylabel("normal MAE (°)")
+        ax.legend()
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fits", nargs="+",
+                    default=["out/demo:spot", "out/fandisk:fandisk", "out/primitives:primitives"],
+                    help="FOLDER:SCENE pairs; FOLDER holds fit.npz and dataset/")
+    ap.add_argument("--views", type=int, default=16)
+    a = ap.parse_args(argv)
+    fits = [f for f in a.fits if (Path(f.split(":")[0]) / "fit.npz").exists()]
+    if not fits:
+        sys.exit("normals: no fit found (run `make demo` or pass --fits FOLDER:SCENE)")
+    rows = run(fits, a.views)
+    OUT.mkdir(parents=True, exist_ok=True)
+    with atomic_path(OUT / "normals.json", suffix=".json") as tmp:
+        Path(tmp).write_text(json.dumps({"rows": rows}, indent=1))
+    plot(rows, OUT / "normals.png")
+
+
+if __name__ == "__main__":
+    main()
