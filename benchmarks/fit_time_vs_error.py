@@ -7,7 +7,9 @@ every coarse-to-fine stage it records the cumulative fit wall seconds
 (evaluation excluded), the test PSNR, normal MAE, albedo PSNR, mask IoU and depth
 error.  A micro-benchmark then times one optimiser step (primal + adjoint march)
 with and without the work a scene may not need — the specular lobe and roughness
-grid, the shadow grid lookups, the albedo gradients — as ratios against the full model.
+grid, the shadow grid lookups, the albedo gradients — as ratios against the full model, and
+what the 128³ shadow grid and a step of the refinement stage (σ frozen, shading with the normal
+grid) cost beside it.  ``--step-timing-only`` runs just that micro-benchmark.
 
 Writes ``benchmarks/results/fit_time_vs_error.json`` and ``.png``.
 
@@ -38,7 +40,7 @@ from npr_mi.eval import evaluate  # noqa: E402
 from npr_mi.field.baseline import baseline_config, fit_baseline  # noqa: E402
 from npr_mi.field.config import preset as make_preset  # noqa: E402
 from npr_mi.field.fit import _Rays, _aligned, _initial_params, _integrator, _model_for, _to_dr, \
-    _upsample, fit_data, fit_field  # noqa: E402
+    _upsample, fit_data, fit_field, smoothed_normals  # noqa: E402
 from npr_mi.utils import atomic_path  # noqa: E402
 
 KEYS = ("psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "mask_iou")
@@ -83,6 +85,9 @@ def _step_timing(data, cfg, reps: int = 10) -> dict:
         "no specular lobe / roughness": dict(specular=False, shadows=True, frozen=()),
         "no shadow grid (ambient only)": dict(specular=True, shadows=False, frozen=()),
         "albedo frozen": dict(specular=True, shadows=True, frozen=("albedo",)),
+        "shadow grid 64³ instead of 128³": dict(specular=True, shadows=True, frozen=(), light_grid_res=64),
+        "refinement (σ frozen, normal grid)": dict(specular=True, shadows=True, frozen=("sigma", "normal"),
+                                                  refine=True),
         "emissive baseline": dict(kind="emissive"),
     }
     R = cfg.resolutions[-1]
@@ -94,8 +99,13 @@ def _step_timing(data, cfg, reps: int = 10) -> dict:
         lights = data.lights if v.get("shadows", True) else \
             [L for L in data.lights if L.get("type") == "constant"] or [{"type": "constant", "radiance": [0.5] * 3}]
         d = type(data)(data.cameras, data.images, lights, data.bbox_min, data.bbox_max, False)
+        if "light_grid_res" in v:
+            c = c.replace(light_grid_res=v["light_grid_res"])
         model = _model_for(d, c, kind, v.get("specular", False))
         params = _upsample(_initial_params(d, c, model), R)
+        if v.get("refine"):
+            params["normal"] = smoothed_normals(params["sigma"][..., 0], 1.5, c.normal_sigma_sat)
+            model.learned_normals = True
         tens = {}
         for k, a in params.items():
             t = _to_dr(k, a)
@@ -176,6 +186,8 @@ def main(argv=None):
     p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--iter-scale", type=float, default=1.0, help="scale the preset's iterations (smoke runs)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fit_time_vs_error"))
+    p.add_argument("--step-timing-only", action="store_true",
+                   help="only the per-step timings (written to OUT_steps.json)")
     args = p.parse_args(argv)
     cfg = make_preset(args.preset)
     if args.iter_scale != 1.0:
@@ -188,6 +200,12 @@ def main(argv=None):
         print(f"{scene}: {len(data.cameras)} views {data.images.shape[2]}^2, diffuse_only={data.diffuse_only}",
               flush=True)
         r = {"dataset": str(ds)}
+        if args.step_timing_only:
+            r["step_timing"] = _step_timing(data, cfg)
+            for k, v in r["step_timing"]["ratio_vs_full"].items():
+                print(f"  step time {k:36s} x{v:.2f}", flush=True)
+            results[scene] = r
+            continue
         r["inverse_rendering"], _ = _curve("shaded", data, test, cfg, args.eval_views)
         if not args.no_baseline:
             r["emissive_baseline"], _ = _curve("emissive", data, test, cfg, args.eval_views)
@@ -197,13 +215,14 @@ def main(argv=None):
         for k, v in r["step_timing"]["ratio_vs_full"].items():
             print(f"  step time {k:32s} x{v:.2f}", flush=True)
         results[scene] = r
-    out = Path(args.out)
+    out = Path(args.out + "_steps" if args.step_timing_only else args.out)
     report = {"settings": {"preset": cfg.to_dict(), "views": args.views, "res": args.res, "spp": args.spp,
                            "eval_views": args.eval_views, "variant": mi.variant()},
               "results": results}
     with atomic_path(out.with_suffix(".json"), suffix=".json") as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))
-    _plot(results, out.with_suffix(".png"))
+    if not args.step_timing_only:
+        _plot(results, out.with_suffix(".png"))
     print(f"wrote {out.with_suffix('.json')} and {out.with_suffix('.png')}")
 
 

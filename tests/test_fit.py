@@ -363,3 +363,5 @@ def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, t
         FitConfig(refine_iterations=3, normal_grid_blur=0.0)
     with pytest.raises(ValueError, match="normal_sigma_sat"):
         FitConfig(normal_sigma_sat=0.0)
+    with pytest.raises(ValueError, match="tv_every"):
+        FitConfig(tv_every=0)

@@ -117,6 +117,9 @@ class FitConfig:
         With unknown lights, also fit one directional light.
     weights : LossWeights
         Loss weights.
+    tv_every : int
+        Apply the total-variation terms every this many steps, with the weight multiplied
+        by it (the same mean gradient): over full 128³ grids they took ~43 % of a step.
     frozen : tuple of str
         Parameters kept fixed (no gradient work), e.g. ``("albedo",)``.
     """
@@ -148,6 +151,7 @@ class FitConfig:
     sh_degree: int = 2
     fit_sun: bool = True
     weights: LossWeights = dc_field(default_factory=LossWeights)
+    tv_every: int = 1
     frozen: tuple = ()
 
     def __post_init__(self):
@@ -174,6 +178,8 @@ class FitConfig:
             raise ValueError("refine_iterations: needs normal_grid_blur > 0 (the grid it starts from)")
         if not self.normal_sigma_sat > 0:
             raise ValueError(f"normal_sigma_sat: must be > 0, got {self.normal_sigma_sat}")
+        if self.tv_every < 1:
+            raise ValueError(f"tv_every: must be >= 1, got {self.tv_every}")
         if self.step_scale <= 0:
             raise ValueError(f"step_scale: must be > 0, got {self.step_scale}")
         if len(self.background) != 3:
@@ -214,10 +220,10 @@ def preset(name: str = "default", **overrides) -> FitConfig:
     if name == "fast":
         cfg = FitConfig(preset="fast", resolutions=(32, 64), iterations=(150, 150), batch_rays=4096)
     elif name == "default":
-        cfg = FitConfig(preset="default", refine_iterations=60)
+        cfg = FitConfig(preset="default", refine_iterations=60, tv_every=4)
     elif name == "quality":
         cfg = FitConfig(preset="quality", resolutions=(32, 64, 128), iterations=(300, 400, 600),
-                        batch_rays=16384, refine_iterations=150)
+                        batch_rays=16384, refine_iterations=150, tv_every=4)
     else:
         raise ValueError(f"preset: expected one of {', '.join(PRESETS)}, got {name!r}")
     return cfg.replace(**overrides) if overrides else cfg

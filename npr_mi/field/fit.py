@@ -508,10 +508,11 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
             integ.march(dr.ADMode.Backward, o, d, jitter, δL=δL, δA=δA, L_total=L, A_total=A,
                         δN=δN)
             reg = None
-            if w.tv_sigma > 0 and "sigma" in opt:
-                reg = w.tv_sigma * _tv(opt["sigma"])
-            if w.tv_albedo > 0 and "albedo" in opt:
-                r2 = w.tv_albedo * _tv(opt["albedo"])
+            tv_now = it % cfg.tv_every == 0  # full-grid TV is costly: every k-th step, k× weight
+            if tv_now and w.tv_sigma > 0 and "sigma" in opt:
+                reg = (cfg.tv_every * w.tv_sigma) * _tv(opt["sigma"])
+            if tv_now and w.tv_albedo > 0 and "albedo" in opt:
+                r2 = (cfg.tv_every * w.tv_albedo) * _tv(opt["albedo"])
                 reg = r2 if reg is None else reg + r2
             if "normal" in opt:
                 if w.normal_prior > 0:
