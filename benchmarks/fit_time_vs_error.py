@@ -40,7 +40,7 @@ from npr_mi.eval import evaluate  # noqa: E402
 from npr_mi.field.baseline import baseline_config, fit_baseline  # noqa: E402
 from npr_mi.field.config import preset as make_preset  # noqa: E402
 from npr_mi.field.fit import _Rays, _aligned, _initial_params, _integrator, _model_for, _to_dr, \
-    _upsample, fit_data, fit_field, smoothed_normals  # noqa: E402
+    _normal_blur, _upsample, fit_data, fit_field, smoothed_normals  # noqa: E402
 from npr_mi.utils import atomic_path  # noqa: E402
 
 KEYS = ("psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "mask_iou")
@@ -104,8 +104,8 @@ def _step_timing(data, cfg, reps: int = 10) -> dict:
         model = _model_for(d, c, kind, v.get("specular", False))
         params = _upsample(_initial_params(d, c, model), R)
         if v.get("refine"):
-            params["normal"] = smoothed_normals(params["sigma"][..., 0], 1.5, c.normal_sigma_sat)
-            model.learned_normals = True
+            params["normal"] = smoothed_normals(params["sigma"][..., 0], _normal_blur(c, R), c.normal_sigma_sat)
+            model.use_normal_grid = True
         tens = {}
         for k, a in params.items():
             t = _to_dr(k, a)

@@ -40,6 +40,7 @@ from npr_mi.field.fit import smoothed_normals  # noqa: E402
 from npr_mi.field.io import load_field  # noqa: E402
 from npr_mi.field.render import render_aovs  # noqa: E402
 from npr_mi.field.voxelize import field_from_mesh  # noqa: E402
+from npr_mi.metrics import normal_mae  # noqa: E402
 from npr_mi.utils import atomic_path  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results"
@@ -57,26 +58,27 @@ def _grid(field, sigma, variant):
 
 
 def _errors(field, ds, views):
-    """Mean normal error (degrees) over the foreground, near silhouettes, near creases, elsewhere."""
-    acc = {k: [] for k in ("all", "silhouette", "crease", "rest")}
+    """Mean normal error (degrees), pooled over views: the foreground, near silhouettes, near
+    creases and elsewhere, with each region's share of the foreground."""
+    pred, gt, masks = [], [], {k: [] for k in ("all", "silhouette", "crease", "rest")}
     for i in range(views):
-        aov = render_aovs(field, ds.cameras[i], aovs=("normal",))
         g = ds.gt[i]
-        n, ng, fg = aov["normal"], g["normal"], g["mask"] > 0.5
-        cos = np.sum(n * ng, -1) / np.maximum(np.linalg.norm(n, axis=-1) * np.linalg.norm(ng, axis=-1), 1e-9)
-        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        pred.append(render_aovs(field, ds.cameras[i], aovs=("normal",))["normal"])
+        gt.append(g["normal"])
+        fg = g["mask"] > 0.5
         none = np.zeros_like(fg)
         sil = ndimage.binary_dilation(g.get("silhouette", none) | g.get("border", none), iterations=2)
         cr = ndimage.binary_dilation(g.get("crease", none), iterations=2) & ~sil
-        acc["all"].append(ang[fg])
-        acc["silhouette"].append(ang[fg & sil])
-        acc["crease"].append(ang[fg & cr])
-        acc["rest"].append(ang[fg & ~sil & ~cr])
+        for k, m in (("all", fg), ("silhouette", fg & sil), ("crease", fg & cr), ("rest", fg & ~sil & ~cr)):
+            masks[k].append(m)
+    cat = lambda xs: np.concatenate(xs, axis=1)  # noqa: E731  (views side by side)
+    pred, gt = cat(pred), cat(gt)
+    n_fg = max(1, int(cat(masks["all"]).sum()))
     out = {}
-    for k, v in acc.items():
-        v = np.concatenate(v)
-        out[k] = float(v.mean()) if v.size else None
-        out[k + "_share"] = float(v.size / max(1, sum(len(a) for a in acc["all"])))
+    for k, ms in masks.items():
+        m = cat(ms)
+        out[k] = float(normal_mae(pred, gt, m)) if m.any() else None
+        out[k + "_share"] = float(m.sum() / n_fg)
     return out
 
 

@@ -329,7 +329,7 @@ def test_saturated_occupancy_normals_ignore_density_inside():
 
 
 def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, tmp_path):
-    from npr_mi.field.fit import has_learned_normals, model_from_field, smoothed_normals
+    from npr_mi.field.fit import shades_with_normal_grid, model_from_field, smoothed_normals
 
     cfg = _tiny(refine_iterations=4)
     ck = tmp_path / "r.ckpt.npz"
@@ -341,9 +341,9 @@ def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, t
     expect = smoothed_normals(part.params["sigma"][..., 0], 16 * cfg.normal_grid_blur / 64,
                               cfg.normal_sigma_sat)
     np.testing.assert_array_equal(res.field.normal, expect)  # lr_normal 0: the grid stays fixed
-    assert has_learned_normals(res.field) and res.model.learned_normals
+    assert shades_with_normal_grid(res.field) and res.model.use_normal_grid
     assert "normal" in res.model.needed_params()
-    assert model_from_field(res.field).learned_normals
+    assert model_from_field(res.field).use_normal_grid
     # uninterrupted run: the same field
     full = fit_field(sphere_data, cfg, seed=2)
     for k, v in full.params.items():
@@ -356,7 +356,7 @@ def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, t
     assert learned.field.meta["normal_source"] == "learned"
     # without the stage the fit shades with −∇σ
     plain = fit_field(sphere_data, _tiny(), seed=2)
-    assert not has_learned_normals(plain.field) and not plain.model.learned_normals
+    assert not shades_with_normal_grid(plain.field) and not plain.model.use_normal_grid
     with pytest.raises(ValueError, match="refine_iterations"):
         FitConfig(refine_iterations=-1)
     with pytest.raises(ValueError, match="refine_iterations"):

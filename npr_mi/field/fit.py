@@ -427,6 +427,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
     frozen = set(cfg.frozen)
 
     start_stage, stats, params = 0, [], None
+    shadows_current = False  # shadow grids computed from the current σ
     ck = Path(checkpoint) if checkpoint is not None else None
     if resume and ck is not None and ck.exists():
         header, params = _load_checkpoint(ck)
@@ -461,7 +462,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
                                        cfg.normal_sigma_sat)
             if "normal" not in params:
                 params["normal"] = normal0
-        model.learned_normals = refine
+        model.use_normal_grid = refine
         opt = mi.ad.Adam(lr=1.0)
         fixed = {}
         for k, v in params.items():
@@ -472,12 +473,15 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
                 opt[k] = _to_dr(k, v)
                 opt.set_learning_rate({k: lr0[k] * decay})
         model.set_params({**fixed, **{k: opt[k] for k in opt.keys()}})
+        fit_sigma = "sigma" in opt.keys()  # else the shadow grids stay valid and nothing is carved
         carve = None
-        if hull is not None:
+        if hull is not None and fit_sigma:
             carve = mi.TensorXf(_aligned(hull_mask(hull, R, dilate=2).astype(np.float32)[..., None]))
         model.refresh_shadows(cfg.light_grid_res)
+        shadows_current = not fit_sigma
         n_it = cfg.refine_iterations if refine else cfg.iterations[stage]
-        N0 = mi.TensorXf(_aligned(normal0)) if normal0 is not None else None
+        learn_normal = "normal" in opt.keys()
+        N0 = mi.TensorXf(_aligned(normal0)) if learn_normal and w.normal_prior > 0 else None
         losses, mses = [], []
         δN = mi.Float(w.normal / B) if w.normal > 0 else None
         bar = progress(range(n_it), desc=f"{desc} {R}³" + (" refine" if refine else ""),
@@ -488,7 +492,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
             jit = rng.random(B, dtype=np.float32)
             o, d, target, alpha = rays.batch(idx)
             jitter = mi.Float(_aligned(jit))
-            if it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
+            if fit_sigma and it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
                 model.refresh_shadows(cfg.light_grid_res)
             with dr.suspend_grad():
                 L, A = integ.march(dr.ADMode.Primal, o, d, jitter)
@@ -514,10 +518,9 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
             if tv_now and w.tv_albedo > 0 and "albedo" in opt:
                 r2 = (cfg.tv_every * w.tv_albedo) * _tv(opt["albedo"])
                 reg = r2 if reg is None else reg + r2
-            if "normal" in opt:
-                if w.normal_prior > 0:
-                    r2 = w.normal_prior * dr.mean(dr.square((opt["normal"] - N0).array))
-                    reg = r2 if reg is None else reg + r2
+            if N0 is not None:
+                r2 = w.normal_prior * dr.mean(dr.square((opt["normal"] - N0).array))
+                reg = r2 if reg is None else reg + r2
             if reg is not None:
                 dr.backward(reg)
             for k in opt.keys():
@@ -530,7 +533,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
             for k in ("albedo", "roughness"):
                 if k in opt:
                     opt[k] = dr.clip(opt[k], 0.0, 1.0)
-            if "normal" in opt:
+            if learn_normal:
                 opt["normal"] = dr.clip(opt["normal"], -1.0, 1.0)
             model.set_params({k: opt[k] for k in opt.keys()})
             lv, mv = float(loss[0]), float(mse[0])
@@ -552,15 +555,17 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         if ck is not None:
             _save_checkpoint(ck, stage, params, cfg, seed, digest, kind, stats)
         if callback is not None:
-            model.learned_normals = "normal" in params
             model.set_params({k: _to_dr(k, v) for k, v in params.items()})
-            model.refresh_shadows(cfg.light_grid_res)
+            if not shadows_current:
+                model.refresh_shadows(cfg.light_grid_res)
+                shadows_current = True
             callback(stage, _to_field(model, params, cfg, data, seed, stats, kind), model, entry)
         if stop_after_stage is not None and stage >= stop_after_stage:
             break
-    model.learned_normals = "normal" in params
+    model.use_normal_grid = "normal" in params
     model.set_params({k: _to_dr(k, v) for k, v in params.items()})
-    model.refresh_shadows(cfg.light_grid_res)
+    if not shadows_current:
+        model.refresh_shadows(cfg.light_grid_res)
     field = _to_field(model, params, cfg, data, seed, stats, kind)
     return FitResult(field, model, params, stats)
 
@@ -593,7 +598,7 @@ def save_fit(field: Field, path) -> None:
     save_field(field, path)
 
 
-def has_learned_normals(field: Field) -> bool:
+def shades_with_normal_grid(field: Field) -> bool:
     """Whether ``field``'s fit shaded with its normal grid (the refinement stage), so that its
     model renders with that grid rather than with −∇σ."""
     return field.normal is not None and bool((field.meta or {}).get("shaded_with_normal_grid"))
@@ -606,7 +611,7 @@ def model_params_from_field(field: Field) -> dict:
         p["albedo"] = np.asarray(field.albedo, np.float32)
     if field.roughness is not None:
         p["roughness"] = np.asarray(field.roughness, np.float32)[..., None]
-    if has_learned_normals(field):
+    if shades_with_normal_grid(field):
         p["normal"] = np.asarray(field.normal, np.float32)
     for k in ("env", "sun_dir", "sun_E"):
         if k in field.meta:
@@ -632,7 +637,7 @@ def model_from_field(field: Field, lights=None, background=None) -> ShadingModel
                          sh_degree=m.get("sh_degree", 2), fit_sun="sun_dir" in m,
                          background=bg)
     model.ambient_occlusion = bool(m.get("fit_config", {}).get("ambient_occlusion", False))
-    model.learned_normals = has_learned_normals(field)
+    model.use_normal_grid = shades_with_normal_grid(field)
     params = model_params_from_field(field)
     model.set_params({k: _to_dr(k, v) for k, v in params.items()
                       if k in model.needed_params()})

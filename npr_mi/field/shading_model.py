@@ -138,7 +138,7 @@ class ShadingModel:
         self.shadow: dict = {}  # light index (or 'sun') -> mi.Texture3f of transmittance
         self.shadow_offset = 1.5  # voxels along n at which shadows are looked up
         self.ambient_occlusion = False  # occlusion grid for the constant ambient (off: no march)
-        self.learned_normals = False  # shade with the ``normal`` grid parameter instead of −∇σ
+        self.use_normal_grid = False  # shade with the ``normal`` grid parameter instead of −∇σ
 
     # --- parameters -------------------------------------------------------
     @property
@@ -167,7 +167,7 @@ class ShadingModel:
         if self.kind == "emissive":
             return ("sigma", "sh")
         names = ["sigma", "albedo"]
-        if self.learned_normals:
+        if self.use_normal_grid:
             names.append("normal")
         if self.specular:
             names.append("roughness")
@@ -191,10 +191,10 @@ class ShadingModel:
     def normal_local(self, u, wo, active=True):
         """Unit normal at local coordinates ``u``; ``wo`` where it is undefined.
 
-        The learned ``normal`` grid when :attr:`learned_normals` is set (trilinear, then
+        The ``normal`` grid parameter when :attr:`use_normal_grid` is set (trilinear, then
         normalised), else −∇σ/|∇σ| by central differences of the trilinear σ.
         """
-        if self.learned_normals:
+        if self.use_normal_grid:
             v = self._tex["normal"].eval(u, active=active)
             n, _ = safe_normalize(mi.Vector3f(v[0], v[1], v[2]), wo)
             return n
