@@ -33,7 +33,7 @@ import mitsuba as mi  # noqa: E402
 from npr_mi.data import DatasetConfig, make_dataset  # noqa: E402
 from npr_mi.data.dataset import LINE_TYPES, _write_mask_png, write_rgba_png  # noqa: E402
 from npr_mi.data.exr import write_exr  # noqa: E402
-from npr_mi.data.render import ViewRenderer, load_scene, material_table, render_gt  # noqa: E402
+from npr_mi.data.groundtruth import ViewRenderer, load_scene, material_table, render_gt  # noqa: E402
 
 SCENE = ROOT / "scenes" / "spot.xml"
 TARGET_S = 120.0
@@ -70,7 +70,7 @@ def main() -> None:
           f"target {TARGET_S:.0f} s -> {'OK' if total < TARGET_S else 'TOO SLOW'}")
 
     # ---- breakdown per view (warm kernels) --------------------------------
-    from npr_mi.edges.gt_lines import mesh_lines
+    from npr_mi.data.gt_lines import mesh_lines
 
     scene = load_scene(SCENE)
     mats = material_table(scene)

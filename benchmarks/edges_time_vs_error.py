@@ -32,10 +32,10 @@ import npr_mi  # noqa: E402,F401
 import mitsuba as mi  # noqa: E402
 
 from npr_mi.data import DatasetConfig  # noqa: E402
-from npr_mi.edges.gt_lines import mesh_lines  # noqa: E402
+from npr_mi.data.gt_lines import mesh_lines  # noqa: E402
 from npr_mi.edges.image import depth_edges, normal_edges  # noqa: E402
 from npr_mi.edges.scan import ScanConfig, scan  # noqa: E402
-from npr_mi.field.render import render_aovs  # noqa: E402
+from npr_mi.field.march import render_aovs  # noqa: E402
 from npr_mi.field.voxelize import field_from_mesh  # noqa: E402
 from npr_mi.metrics.lines import flicker, line_prf  # noqa: E402
 from npr_mi.utils import atomic_path, progress  # noqa: E402

@@ -1,4 +1,4 @@
-"""Speed and accuracy of field AOV rendering (``npr_mi.field.render.render_aovs`` / ``field_aov``).
+"""Speed and accuracy of field AOV rendering (``npr_mi.field.march.render_aovs`` / ``field_aov``).
 
 Measures, in one process, on a voxelised sphere (64³, radius 0.6, ramp profile) whose depth and
 normals are known analytically:
@@ -39,7 +39,7 @@ import npr_mi  # noqa: E402,F401
 import mitsuba as mi  # noqa: E402
 
 from npr_mi.data.cameras import Camera, look_at  # noqa: E402
-from npr_mi.field.render import AOVS, camera_rays, default_step, march, render_aovs  # noqa: E402
+from npr_mi.field.march import AOVS, camera_rays, default_step, march, render_aovs  # noqa: E402
 from npr_mi.field.voxelize import field_from_sdf, sphere_sdf  # noqa: E402
 from npr_mi.utils import atomic_path  # noqa: E402
 

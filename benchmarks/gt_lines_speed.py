@@ -27,8 +27,8 @@ import npr_mi  # noqa: F401  (selects the variant)
 import mitsuba as mi
 
 from npr_mi.data import orbit_cameras
-from npr_mi.edges import gt_lines
-from npr_mi.edges.gt_lines import mesh_lines
+from npr_mi.data import gt_lines
+from npr_mi.data.gt_lines import mesh_lines
 from npr_mi.utils import atomic_path
 
 ROOT = Path(__file__).resolve().parents[1]

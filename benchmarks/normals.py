@@ -38,7 +38,7 @@ import npr_mi  # noqa: E402,F401
 from npr_mi.data import load_dataset  # noqa: E402
 from npr_mi.field.fit import smoothed_normals  # noqa: E402
 from npr_mi.field.io import load_field  # noqa: E402
-from npr_mi.field.render import render_aovs  # noqa: E402
+from npr_mi.field.march import render_aovs  # noqa: E402
 from npr_mi.field.voxelize import field_from_mesh  # noqa: E402
 from npr_mi.metrics import normal_mae  # noqa: E402
 from npr_mi.utils import atomic_path  # noqa: E402

@@ -2,7 +2,8 @@
 
 Importing the package selects a Mitsuba variant (``llvm_ad_rgb`` unless the
 environment variable ``NPR_MI_VARIANT`` names another, e.g. ``cuda_ad_rgb``)
-and registers every plugin in :mod:`plugins` so that XML scenes can name
+and registers every plugin in :mod:`npr_mi.plugins` (the files of the
+repository's ``plugins/`` folder) so that XML scenes can name
 them.  :func:`set_variant` switches later and re-registers the plugins.
 """
 from __future__ import annotations
@@ -41,7 +42,7 @@ def set_variant(name: str | None = None) -> str:
     changed = mi.variant() != name
     if changed:
         mi.set_variant(name)
-    import plugins  # noqa: WPS433  (registers on import)
+    from . import plugins  # registers on import
 
     plugins.register_all(reload=changed)
     return name

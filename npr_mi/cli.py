@@ -311,7 +311,7 @@ def _add_render(sub):
 def _cmd_render(args):
     from pathlib import Path
 
-    from npr_mi.render import parse_background, parse_views, render_fit, style_params
+    from npr_mi.stylize import parse_background, parse_views, render_fit, style_params
     from npr_mi.shading.lights import parse_light
 
     if not Path(args.fit).is_file():

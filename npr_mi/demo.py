@@ -95,7 +95,7 @@ def run_demo(out="out/demo", scene=None, settings=None, config: DemoConfig | Non
     from .eval import evaluate
     from .field.io import load_field
     from .pipeline import ensure_dataset, ensure_fit
-    from .render import render_fit
+    from .stylize import render_fit
 
     cfg = config or DemoConfig()
     out = Path(out)
@@ -198,7 +198,7 @@ def summary_sheet(test, field, renders: dict, report: dict, path, view: int = 0,
     import matplotlib.pyplot as plt
 
     from .field.fit import model_from_field, render_rgb
-    from .field.render import render_aovs
+    from .field.march import render_aovs
 
     cam = test.cameras[view]
     gt = test.gt[view]

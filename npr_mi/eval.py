@@ -1,7 +1,7 @@
 """Evaluation of a fitted field against a dataset's held-out views.
 
 :func:`evaluate` renders every test view twice — the AOVs with
-:func:`npr_mi.field.render.render_aovs` (what every style consumes) and the RGB
+:func:`npr_mi.field.march.render_aovs` (what every style consumes) and the RGB
 re-shaded with the dataset's known lights by the fit's forward model — and
 compares them with the ground truth.
 
@@ -77,7 +77,7 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
     from .field.fit import model_from_field, render_rgb
     from .field.grid import Field
     from .field.io import load_field
-    from .field.render import render_aovs
+    from .field.march import render_aovs
 
     if not isinstance(field, Field):
         field = load_field(field)

@@ -6,13 +6,13 @@ The film receives R, G, B (the albedo composited over black, :math:`\sum_k w_k\r
 or black when albedo is not requested), A (1 where the ray met any density) and
 then the AOV channels ``albedo.R/G/B``, ``depth.T``, ``normal.X/Y/Z``,
 ``roughness.T``, ``opacity.T`` in the order asked for
-(:func:`npr_mi.field.render.split_channels` turns the developed film into arrays).
+(:func:`npr_mi.field.march.split_channels` turns the developed film into arrays).
 
-Per sample it runs :func:`npr_mi.field.render.march` (the same kernel as
-:func:`npr_mi.field.render.render_aovs`) and :func:`npr_mi.field.render.resolve`;
+Per sample it runs :func:`npr_mi.field.march.march` (the same kernel as
+:func:`npr_mi.field.march.render_aovs`) and :func:`npr_mi.field.march.resolve`;
 conventions — depth = expected termination distance from the ray origin
 normalised by opacity, normals composited then normalised and facing the
-camera, background = 0 — are documented in :mod:`npr_mi.field.render`.  With
+camera, background = 0 — are documented in :mod:`npr_mi.field.march`.  With
 several samples per pixel the film averages the per-sample AOVs (average
 normals are then no longer exactly unit length).  Mitsuba starts camera rays
 on the near-clip plane, so depths are short by ``near_clip`` (1e-3 for
@@ -68,7 +68,7 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
     def __init__(self, props=mi.Properties()):
         super().__init__(props)
         from npr_mi.field.normals import NORMAL_MODES
-        from npr_mi.field.render import AOVS, parse_aovs
+        from npr_mi.field.march import AOVS, parse_aovs
 
         self.aovs = parse_aovs(props.get("aovs", ",".join(AOVS)))
         step = props.get("step", None)
@@ -93,7 +93,7 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
     def set_field(self, field) -> None:
         """Render ``field`` (a :class:`~npr_mi.field.grid.Field`)."""
         from npr_mi.field.grid import Field
-        from npr_mi.field.render import check_step
+        from npr_mi.field.march import check_step
 
         if not isinstance(field, Field):
             raise ValueError(f"field_aov: expected a Field, got {type(field).__name__}")
@@ -101,12 +101,12 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
         self.field = field
 
     def aov_names(self):
-        from npr_mi.field.render import aov_channel_names
+        from npr_mi.field.march import aov_channel_names
 
         return aov_channel_names(self.aovs)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        from npr_mi.field.render import march, resolve
+        from npr_mi.field.march import march, resolve
 
         if self.field is None:
             raise ValueError("field_aov: no field (set the 'field' parameter or call set_field)")

@@ -156,9 +156,8 @@ class NPRIntegrator(mi.SamplingIntegrator):
             return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
-        from npr_mi.field.render import render_aovs
-        from npr_mi.shading.field import shade_aovs
-        from npr_mi.render import needed_aovs
+        from npr_mi.field.march import render_aovs
+        from npr_mi.shading.field import needed_aovs, shade_aovs
 
         camera = camera_from_sensor(sensor)
         style = self.bsdf.params if self.bsdf is not None else GoochParams()

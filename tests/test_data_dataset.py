@@ -178,7 +178,7 @@ def test_ground_truth_of_the_wrong_size_is_rejected(prim, tmp_path):
 
 
 def test_failure_midway_leaves_nothing(tmp_path, monkeypatch):
-    import npr_mi.data.render as render
+    import npr_mi.data.groundtruth as render
 
     calls = []
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from npr_mi.data import Camera, look_at
-from npr_mi.data.render import ViewRenderer, bsdf_info, load_scene, material_table, render_gt
+from npr_mi.data.groundtruth import ViewRenderer, bsdf_info, load_scene, material_table, render_gt
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 

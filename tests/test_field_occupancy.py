@@ -5,7 +5,7 @@ import pytest
 from npr_mi.data.cameras import Camera, look_at
 from npr_mi.field.grid import Field
 from npr_mi.field.occupancy import build_occupancy, occupied_fraction
-from npr_mi.field.render import camera_rays, march, render_aovs
+from npr_mi.field.march import camera_rays, march, render_aovs
 
 
 def test_pooling_threshold_and_dilation():

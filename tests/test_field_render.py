@@ -7,7 +7,7 @@ import pytest
 
 from npr_mi.data.cameras import Camera, look_at
 from npr_mi.field.io import save_field
-from npr_mi.field.render import (AOVS, aov_channel_names, parse_aovs, render_aovs,
+from npr_mi.field.march import (AOVS, aov_channel_names, parse_aovs, render_aovs,
                                  split_channels)
 from npr_mi.field.voxelize import field_from_sdf, sphere_sdf
 
@@ -258,7 +258,7 @@ def test_new_step_or_camera_reuses_the_kernel(sphere):
 
 
 def test_camera_rays_follow_the_camera_convention():
-    from npr_mi.field.render import camera_rays
+    from npr_mi.field.march import camera_rays
 
     cam = Camera(look_at((1.0, -2.0, 3.0), (0.1, 0.2, 0.0)), 20, 12, np.radians(60))
     o, d, off = camera_rays(cam)

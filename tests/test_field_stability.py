@@ -8,7 +8,7 @@ import pytest
 from npr_mi.data.cameras import Camera, look_at
 from npr_mi.field.grid import SIGMA_MAX, Field
 from npr_mi.field.normals import safe_normalize
-from npr_mi.field.render import AOVS, camera_rays, march, render_aovs, resolve
+from npr_mi.field.march import AOVS, camera_rays, march, render_aovs, resolve
 
 CAM = Camera(look_at((0.4, 1.5, 4.0)), 24, 24, np.radians(45))
 EXTREMES = (0.0, 1e-8, 1e4, 1e8, np.nan, np.inf, -np.inf)

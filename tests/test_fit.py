@@ -221,7 +221,7 @@ def test_fit_sphere_reduces_loss_and_recovers_shape(sphere_data):
     inter = np.sum((alpha > 0.5) & (gt_alpha > 0.5))
     union = np.sum((alpha > 0.5) | (gt_alpha > 0.5))
     assert inter / union > 0.9
-    from npr_mi.field.render import render_aovs
+    from npr_mi.field.march import render_aovs
 
     aov = render_aovs(res.field, cam, aovs=("depth", "opacity", "albedo"))
     o, dirs = cam.rays()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from npr_mi.data import Camera, look_at
-from npr_mi.edges.gt_lines import edge_adjacency, mesh_lines
+from npr_mi.data.gt_lines import edge_adjacency, mesh_lines
 
 FOV = math.radians(45.0)
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from npr_mi.data import Camera, look_at, orbit_cameras
-from npr_mi.edges.gt_lines import mesh_lines
+from npr_mi.data.gt_lines import mesh_lines
 from npr_mi.metrics import (MAX_PSNR_DB, albedo_psnr, albedo_scale, depth_rel_err, flicker,
                             flicker_pairs, line_prf, mask_iou, normal_mae, psnr)
 

@@ -6,7 +6,7 @@ import mitsuba as mi
 import pytest
 
 import npr_mi
-import plugins
+from npr_mi import plugins
 
 
 def test_default_variant_is_llvm_ad_rgb():
@@ -18,7 +18,7 @@ def test_every_plugin_module_documents_its_parameters():
     names = plugins.plugin_modules()
     assert {"blinn_phong", "gooch", "toon", "specular_only", "npr", "field_aov"} <= set(names)
     for name in names:
-        mod = sys.modules[f"plugins.{name}"]
+        mod = sys.modules[f"npr_mi.plugins.{name}"]
         docs = [getattr(v, "__doc__", "") or "" for v in vars(mod).values() if isinstance(v, type)]
         assert any(".. pluginparameters::" in d for d in docs), name
 
@@ -42,3 +42,12 @@ def test_env_variable_selects_variant(tmp_path):
     # scalar_rgb has no autodiff: refused with a one-line message naming the variant
     assert out.returncode != 0 and "scalar_rgb" in out.stderr
 
+
+
+def test_no_top_level_plugins_package_is_installed(tmp_path):
+    # run outside the repository so that only what is installed can be imported
+    code = ("import importlib.util, npr_mi; "
+            "print(importlib.util.find_spec('plugins') is None, npr_mi.plugins.__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "npr_mi.plugins"]

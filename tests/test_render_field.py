@@ -7,7 +7,7 @@ import pytest
 from npr_mi import cli
 from npr_mi.data.cameras import Camera, look_at
 from npr_mi.field.io import save_field
-from npr_mi.field.render import render_aovs
+from npr_mi.field.march import render_aovs
 from npr_mi.field.voxelize import field_from_sdf, sphere_sdf
 from npr_mi.shading import GOOCH_PAPER, analytic_sphere_aovs, shade_aovs
 

@@ -1,4 +1,4 @@
-"""The render pipeline (npr_mi.render) on synthetic AOVs, and the `npr-mi render` argument checks."""
+"""The render pipeline (npr_mi.stylize) on synthetic AOVs, and the `npr-mi render` argument checks."""
 import json
 
 import imageio.v3 as iio
@@ -8,7 +8,7 @@ import pytest
 from npr_mi import cli
 from npr_mi.data.cameras import Camera, look_at
 from npr_mi.data.exr import read_exr
-from npr_mi.render import (RAW_STYLES, STYLES, aov_picture, needed_aovs, parse_background, parse_views,
+from npr_mi.stylize import (RAW_STYLES, STYLES, aov_picture, needed_aovs, parse_background, parse_views,
                            render_views, style_params)
 from npr_mi.shading import GOOCH_PAPER, analytic_sphere_aovs, shade_aovs, to_uint8
 

@@ -10,7 +10,7 @@ from npr_mi import cli
 from npr_mi.data.dataset import DatasetConfig, load_dataset, make_dataset
 from npr_mi.field.io import save_field
 from npr_mi.field.voxelize import field_from_sdf, sphere_sdf
-from npr_mi.render import dataset_orbit, render_fit
+from npr_mi.stylize import dataset_orbit, render_fit
 from npr_mi.video import check_video_path, read_video, write_video
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"

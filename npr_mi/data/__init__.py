@@ -6,4 +6,4 @@ from .dataset import (  # noqa: F401
 )
 from .exr import read_exr, write_exr  # noqa: F401
 from .lights import light_to_mitsuba, read_lights, scene_lights, write_lights  # noqa: F401
-from .render import ViewRenderer, load_scene, material_table, render_gt  # noqa: F401
+from .groundtruth import ViewRenderer, load_scene, material_table, render_gt  # noqa: F401

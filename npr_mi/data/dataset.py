@@ -28,13 +28,13 @@ Layout written by :func:`make_dataset`::
     ``albedo`` (RGB, ``bsdf.eval_diffuse_reflectance``), ``depth`` (Y,
     distance along the ray), ``normal`` (XYZ, unit world-space shading normal
     turned towards the camera), ``roughness`` (Y, perceptual roughness, see
-    :mod:`npr_mi.data.render`), ``mask`` (Y, 1 on the object), ``line_depth``
+    :mod:`npr_mi.data.groundtruth`), ``mask`` (Y, 1 on the object), ``line_depth``
     (Y, distance to the visible line point in line pixels).  All are sampled
     by one ray through each pixel centre; background pixels are 0.
 
 Line PNGs
     8-bit grey, 255 on the 1-pixel line, 0 elsewhere (from
-    :func:`npr_mi.edges.gt_lines.mesh_lines`).
+    :func:`npr_mi.data.gt_lines.mesh_lines`).
 
 ``meta.json``
     ``format`` ("npr-mi-dataset"), ``version``, ``scene`` (name), ``scene_file``,
@@ -104,7 +104,7 @@ class DatasetConfig:
         Image width and height in pixels (>= 8).
     spp : int
         Path-tracing samples per pixel (>= 1), rounded to the nearest square for
-        the stratified sampler (128 -> 121, see :class:`~npr_mi.data.render.ViewRenderer`).
+        the stratified sampler (128 -> 121, see :class:`~npr_mi.data.groundtruth.ViewRenderer`).
     seed : int
         Seeds the camera placement and the renders (>= 0).
     max_depth : int
@@ -331,7 +331,7 @@ def make_dataset(scene_path, out, config: DatasetConfig | None = None, overwrite
     """
     from .exr import write_exr
     from .lights import scene_lights, write_lights
-    from .render import ViewRenderer, load_scene, material_table, render_gt
+    from .groundtruth import ViewRenderer, load_scene, material_table, render_gt
 
     config = (config or DatasetConfig()).validate()
     scene_path = Path(scene_path)
@@ -342,7 +342,7 @@ def make_dataset(scene_path, out, config: DatasetConfig | None = None, overwrite
     try:
         scene = load_scene(scene_path)
         if lines:
-            from npr_mi.edges.gt_lines import mesh_lines
+            from npr_mi.data.gt_lines import mesh_lines
         materials = material_table(scene)
         lights = scene_lights(scene, out_dir=tmp, scene_dir=scene_path.parent)
         write_lights(tmp / "lights.json", lights)

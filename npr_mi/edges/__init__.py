@@ -4,20 +4,19 @@
 * :mod:`.scan` — the volumetric silhouette scan of a density field;
 * :mod:`.strokes` — line weight by depth and stroke intensity (Eq. 11–14);
 * :mod:`.compose` — laying strokes over shaded images;
-* :mod:`.gt_lines` — ground-truth lines of meshes.
+* :mod:`.lines` — the detectors chained for one view, and :class:`LinesConfig`.
 
-:func:`lines_for_view` chains them for one view (what ``npr-mi render --edges`` calls).
+Ground-truth lines of meshes live in :mod:`npr_mi.data.gt_lines`.
 """
 from __future__ import annotations
-
-from dataclasses import asdict, dataclass, field as dc_field
-
-import numpy as np
 
 from .compose import compose_gooch, compose_lines, compose_toon, composite, over  # noqa: F401
 from .image import depth_edges, normal_edges, normalize_depth  # noqa: F401
 from .scan import ScanConfig, ScanResult, scan  # noqa: F401
 from .strokes import depth_range, line_weight, stroke_intensity, strokes  # noqa: F401
+from .lines import (  # noqa: F401
+    CREASE_METHODS, EDGE_METHODS, LINE_STYLES, LinesConfig, draw_lines, lines_for_view, parse_line_weight,
+)
 
 __all__ = [
     "scan", "ScanConfig", "ScanResult", "depth_edges", "normal_edges", "normalize_depth",
@@ -26,200 +25,3 @@ __all__ = [
     "lines_for_view", "LinesConfig", "parse_line_weight", "draw_lines",
     "EDGE_METHODS", "CREASE_METHODS", "LINE_STYLES",
 ]
-
-#: Silhouette detectors of :func:`lines_for_view`.
-EDGE_METHODS = ("none", "sobel", "canny", "scan-sigma", "scan-opacity")
-#: Crease detectors of :func:`lines_for_view`.
-CREASE_METHODS = ("none", "sobel", "canny")
-#: Spot distances of the strokes.
-LINE_STYLES = ("euclidean", "manhattan")
-
-
-def _mask_of(aovs, depth):
-    if aovs is not None and aovs.get("opacity") is not None:
-        op = np.asarray(aovs["opacity"], dtype=np.float32)
-        return (op[..., 0] if op.ndim == 3 else op) > 0.5
-    return np.isfinite(depth) & (depth > 0)
-
-
-def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "none",
-                   line_weight=(1.0, 1.0), line_style: str = "euclidean", aovs: dict | None = None,
-                   scan_config: ScanConfig | None = None, crease_weight=None) -> dict:
-    """Silhouette and crease strokes of one view.
-
-    Parameters
-    ----------
-    field : npr_mi.field.Field or None
-        The field (needed by the scan, and to render AOVs when ``aovs`` lacks them).
-    camera : npr_mi.data.cameras.Camera
-        The view.
-    edges : {"none", "sobel", "canny", "scan-sigma", "scan-opacity"}
-        Silhouette detector.
-    creases : {"none", "sobel", "canny"}
-        Crease detector (on the normal map).
-    line_weight : (float, float)
-        ``(a, b)``: line widths in pixels at the nearest and farthest object depth (Eq. 11).
-    line_style : {"euclidean", "manhattan"}
-        Spot distance (Eq. 12 / Eq. 13).
-    aovs : dict, optional
-        ``depth`` (H, W), ``normal`` (H, W, 3), ``opacity`` (H, W) maps of this view; missing ones
-        are rendered with ``npr_mi.field.render.render_aovs`` when needed.
-    scan_config : ScanConfig, optional
-        Scan parameters (its ``mode`` is set from ``edges``).
-    crease_weight : (float, float), optional
-        Widths of crease lines; default ``line_weight``.
-
-    Returns
-    -------
-    dict
-        ``silhouette`` and ``crease``: (H, W) float32 stroke intensities (``None`` when not asked
-        for); ``silhouette_lines``, ``crease_lines``: the (H, W) bool line maps; ``d_range``: the
-        object's depth range used for the widths; ``scan``: the :class:`ScanResult` or ``None``.
-    """
-    if edges not in EDGE_METHODS:
-        raise ValueError(f"edges: expected one of {', '.join(EDGE_METHODS)}, got {edges!r}")
-    if creases not in CREASE_METHODS:
-        raise ValueError(f"creases: expected one of {', '.join(CREASE_METHODS)}, got {creases!r}")
-    if line_style not in LINE_STYLES:
-        raise ValueError(f"line_style: expected one of {', '.join(LINE_STYLES)}, got {line_style!r}")
-    a, b = parse_line_weight(line_weight)
-    ca, cb = (a, b) if crease_weight is None else parse_line_weight(crease_weight)
-
-    need = set()
-    if edges in ("sobel", "canny"):
-        need |= {"depth", "opacity"}
-    if creases != "none":
-        need |= {"normal", "opacity", "depth"}
-    aovs = dict(aovs or {})
-    missing = tuple(k for k in ("depth", "normal", "opacity") if k in need and aovs.get(k) is None)
-    if missing:
-        if field is None:
-            raise ValueError(f"aovs: missing {', '.join(missing)} and no field to render them from")
-        from ..field.render import render_aovs
-
-        aovs.update(render_aovs(field, camera, aovs=missing))
-
-    res = None
-    sil = None
-    sil_depth = None
-    d_rng = None
-    if edges.startswith("scan"):
-        if field is None:
-            raise ValueError(f"field: the {edges} detector needs a field")
-        cfg = ScanConfig(**(scan_config.to_dict() if scan_config is not None else {}))
-        cfg.mode = "sigma" if edges == "scan-sigma" else "opacity"
-        res = scan(field, camera, config=cfg)
-        sil, sil_depth = res.silhouette, res.depth
-        d_rng = depth_range(res.surface_depth, res.occupied)
-    if aovs.get("depth") is not None:
-        depth = np.asarray(aovs["depth"], dtype=np.float32)
-        depth = depth[..., 0] if depth.ndim == 3 else depth
-        mask = _mask_of(aovs, depth)
-        if d_rng is None:
-            d_rng = depth_range(depth, mask)
-        if edges in ("sobel", "canny"):
-            sil = depth_edges(depth, mask, method=edges)
-            sil_depth = depth
-    crease_lines = None
-    if creases != "none":
-        crease_lines = normal_edges(aovs["normal"], _mask_of(aovs, depth), method=creases, depth=depth)
-        if sil is not None:
-            crease_lines &= ~sil
-    d_rng = d_rng if d_rng is not None else (0.0, 0.0)
-    out = {"silhouette": None, "crease": None, "silhouette_lines": sil, "crease_lines": crease_lines,
-           "d_range": d_rng, "scan": res}
-    if sil is not None:
-        out["silhouette"] = strokes(sil, sil_depth, a, b, d_rng, line_style)
-    if crease_lines is not None:
-        out["crease"] = strokes(crease_lines, depth, ca, cb, d_rng, line_style)
-    return out
-
-
-@dataclass
-class LinesConfig:
-    """Which lines a stylised render draws, and how (serialisable with :meth:`to_dict`).
-
-    Attributes
-    ----------
-    edges : str
-        Silhouette detector, one of :data:`EDGE_METHODS`.
-    creases : str
-        Crease detector, one of :data:`CREASE_METHODS`.
-    line_weight : (float, float)
-        Widths ``a, b`` in pixels at the nearest / farthest object depth (Eq. 11).
-    line_style : str
-        ``euclidean`` or ``manhattan`` spots.
-    scan : dict
-        :class:`ScanConfig` fields for the scan detectors (``mode`` follows ``edges``).
-    """
-
-    edges: str = "none"
-    creases: str = "none"
-    line_weight: tuple = (1.0, 1.0)
-    line_style: str = "euclidean"
-    scan: dict = dc_field(default_factory=dict)
-
-    def validate(self) -> "LinesConfig":
-        if self.edges not in EDGE_METHODS:
-            raise ValueError(f"edges: expected one of {', '.join(EDGE_METHODS)}, got {self.edges!r}")
-        if self.creases not in CREASE_METHODS:
-            raise ValueError(f"creases: expected one of {', '.join(CREASE_METHODS)}, got {self.creases!r}")
-        if self.line_style not in LINE_STYLES:
-            raise ValueError(f"line_style: expected one of {', '.join(LINE_STYLES)}, got {self.line_style!r}")
-        self.line_weight = parse_line_weight(self.line_weight)
-        ScanConfig(**{**self.scan, "mode": "opacity"}).validate()
-        return self
-
-    @property
-    def active(self) -> bool:
-        return self.edges != "none" or self.creases != "none"
-
-    def aovs(self) -> tuple:
-        """AOV names the detectors read (the scan reads the field itself)."""
-        need = []
-        if self.edges in ("sobel", "canny"):
-            need += ["depth", "opacity"]
-        if self.creases != "none":
-            need += ["depth", "normal", "opacity"]
-        return tuple(dict.fromkeys(need))
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["line_weight"] = list(self.line_weight)
-        return d
-
-
-def parse_line_weight(spec) -> tuple:
-    """``"a,b"``, ``"a"`` or a pair → ``(a, b)`` widths in pixels (finite, >= 0)."""
-    try:
-        vals = [float(v) for v in (spec.replace(",", " ").split() if isinstance(spec, str) else spec)]
-    except (TypeError, ValueError):
-        raise ValueError(f"line_weight: expected widths a,b in pixels, got {spec!r}") from None
-    if len(vals) == 1:
-        vals = vals * 2
-    if len(vals) != 2 or not all(np.isfinite(v) and v >= 0 for v in vals):
-        raise ValueError(f"line_weight: expected two finite widths >= 0 (a,b), got {spec!r}")
-    return tuple(vals)
-
-
-def draw_lines(image, style: str, camera, aovs: dict | None, field, config: LinesConfig,
-               background=(1.0, 1.0, 1.0)) -> np.ndarray:
-    """Lay the lines of ``config`` over a shaded view (or draw them alone for ``style='lines'``).
-
-    Gooch: dark silhouettes and light creases; toon and the other shaded styles: black lines;
-    ``lines``: the lines alone on ``background``.  Linear RGB in and out.
-    """
-    if style != "lines" and not config.active:
-        return image
-    if config.active:
-        out = lines_for_view(field, camera, config.edges, config.creases, config.line_weight,
-                             config.line_style, aovs=aovs,
-                             scan_config=ScanConfig(**config.scan) if config.scan else None)
-        sil, cr = out["silhouette"], out["crease"]
-    else:
-        sil = cr = None
-    if style == "lines":
-        return compose_lines(sil, cr, shape=(camera.height, camera.width), background=background)
-    if style == "gooch":
-        return compose_gooch(image, sil, cr)
-    return compose_toon(image, sil, cr)

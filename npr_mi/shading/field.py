@@ -17,6 +17,27 @@ from npr_mi.jit import aligned
 from .formulas import as_jit, resolve_style, safe_normalize
 from .lights import parse_light
 
+
+#: Styles that show one AOV as it is (no shading).
+RAW_STYLES = ("albedo", "depth", "normal", "roughness")
+
+
+def needed_aovs(style: str, light, has_roughness: bool = True) -> tuple:
+    """The AOVs a style needs (a raw style: itself and opacity; ``rgb``: none)."""
+    if style in RAW_STYLES:
+        return (style, "opacity")
+    if style == "rgb":
+        return ()
+    name, _, _ = resolve_style(style)
+    names = ["normal", "opacity"]
+    if name != "specular":
+        names.append("albedo")
+    if parse_light(light).kind == "point":
+        names.append("depth")
+    if has_roughness:
+        names.append("roughness")
+    return tuple(names)
+
 #: Opacities below this count as empty when un-premultiplying AOVs.
 OPACITY_EPS = 1e-6
 
@@ -110,8 +131,9 @@ def shade_aovs(aovs: dict, style, light, camera, background=(1.0, 1.0, 1.0),
     background enter the kernel as opaque Dr.Jit scalars and the AOVs are
     copied to 64-byte aligned buffers, so shading again with other values,
     another view or another image size reuses the compiled kernel.  The ray
-    directions of the last few cameras are cached.  NaN/inf AOV values read
-    as 0.
+    directions of the last few cameras are cached, and the result is read
+    back one channel at a time (no size-specific export kernel).  NaN/inf AOV
+    values read as 0.
     """
     name, fn, params = resolve_style(style)
     light = parse_light(light)
@@ -148,7 +170,10 @@ def shade_aovs(aovs: dict, style, light, camera, background=(1.0, 1.0, 1.0),
     bgj = mi.Color3f(*(dr.opaque(mi.Float, float(x)) for x in bg))
     out = a * c + (1.0 - a) * bgj
     dr.eval(out)
-    return np.ascontiguousarray(np.array(out, dtype=np.float32).T.reshape(h, w, 3))
+    # one flat channel at a time: exporting the nested Color3f as a whole would run a
+    # scatter kernel with the image size baked in (a new kernel for every new size)
+    rgb = np.stack([np.asarray(out[i], dtype=np.float32) for i in range(3)], axis=-1)
+    return np.ascontiguousarray(rgb.reshape(h, w, 3))
 
 
 def analytic_sphere_aovs(camera, center=(0.0, 0.0, 0.0), radius: float = 1.0,

@@ -44,7 +44,7 @@ from .shading.lights import parse_light
 from .shading.srgb import encode_srgb
 from .utils import atomic_path, progress
 
-RAW_STYLES = ("albedo", "depth", "normal", "roughness")
+from .shading.field import RAW_STYLES, needed_aovs  # noqa: F401  (re-exported)
 STYLES = ("rgb",) + RAW_STYLES + tuple(SHADED_STYLES) + ("lines",)
 
 #: Orbit views: distance in units of the box's largest half extent, and horizontal fov (degrees).
@@ -144,21 +144,6 @@ def style_params(style: str, overrides: dict | None = None):
         raise ValueError(f"param {e}") from None
 
 
-def needed_aovs(style: str, light, has_roughness: bool = True) -> tuple:
-    """The AOVs a style needs (a raw style: itself and opacity)."""
-    if style in RAW_STYLES:
-        return (style, "opacity")
-    if style == "rgb":
-        return ()
-    name, _, _ = resolve_style(style)
-    names = ["normal", "opacity"]
-    if name != "specular":
-        names.append("albedo")
-    if parse_light(light).kind == "point":
-        names.append("depth")
-    if has_roughness:
-        names.append("roughness")
-    return tuple(names)
 
 
 # ------------------------------------------------------------- pictures ---
@@ -390,7 +375,7 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
         Frames per second of the video (default :data:`npr_mi.video.DEFAULT_FPS`).
     """
     from .field.io import load_field
-    from .field.render import render_aovs
+    from .field.march import render_aovs
     from .video import DEFAULT_FPS, check_video_path
 
     if style not in STYLES:
