@@ -5,7 +5,8 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export DRJIT_CACHE_DIR ?= $(HOME)/.drjit
-PYTEST_ARGS ?= -n 2
+# loadgroup: a module marked xdist_group builds its module fixtures on one worker only
+PYTEST_ARGS ?= -n 2 --dist loadgroup
 
 .PHONY: demo test setup llvm bench clean
 
@@ -23,10 +24,11 @@ llvm:
 	  echo "warning: no apt-get; make sure Dr.Jit finds LLVM >= 16 (set DRJIT_LIBLLVM_PATH)"; \
 	fi
 
-$(STAMP): pyproject.toml
+# Tested versions from constraints.txt (pyproject.toml keeps the lower bounds); reruns only when either changes.
+$(STAMP): pyproject.toml constraints.txt
 	@[ -x $(VPY) ] || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
-	$(VPY) -m pip install -q -e '.[dev]'
+	$(VPY) -m pip install -q -c constraints.txt -e '.[dev]'
 	$(VPY) -c "import drjit as dr; v = dr.detail.llvm_version(); assert v[0] >= 16, f'Dr.Jit loaded LLVM {v}; need >= 16'"
 	@touch $(STAMP)
 

@@ -249,7 +249,7 @@ def main(argv=None):
         for s in SIGMA_MINS:
             sw["sigma_min"][str(s)] = mean_f(field, sc_cams, sc_gts, ScanConfig(mode="sigma", sigma_min=s))
         for al in ALPHA_MINS:
-            sw["alpha_min"][str(al)] = mean_f(field, sc_cams, sc_gts, ScanConfig(alpha_min=al, A_min=0.6))
+            sw["alpha_min"][str(al)] = mean_f(field, sc_cams, sc_gts, ScanConfig(alpha_min=al))
         vox = float(np.min(field.voxel_size))
         for k in (0.125, 0.25, 0.5, 1.0, 2.0, 4.0):
             sw["step"][f"{k * vox:.5g}"] = mean_f(field, sc_cams, sc_gts, ScanConfig(step=k * vox))

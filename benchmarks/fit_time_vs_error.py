@@ -1,9 +1,8 @@
-"""Fit time against error: inverse rendering vs the emissive ReLU-field baseline, and skipped work.
+"""Fit time against error after each coarse-to-fine stage, and the cost of each part of a step.
 
-For each scene (default: spot and fandisk) this renders (or reuses) a dataset,
-fits it with the inverse-rendering model and, in the same process on the same
-data, with the emissive-only baseline (density + SH colour, no shading).  After
-every coarse-to-fine stage it records the cumulative fit wall seconds
+For each scene (default: spot and fandisk) this renders (or reuses) a dataset
+and fits it with the inverse-rendering model.  After every coarse-to-fine stage
+it records the cumulative fit wall seconds
 (evaluation excluded), the test PSNR, normal MAE, albedo PSNR, mask IoU and depth
 error.  A micro-benchmark then times one optimiser step (primal + adjoint march)
 with and without the work a scene may not need — the specular lobe and roughness
@@ -37,10 +36,13 @@ import mitsuba as mi  # noqa: E402
 import npr_mi  # noqa: E402,F401
 from npr_mi.data import DatasetConfig, dataset_matches, load_dataset, make_dataset  # noqa: E402
 from npr_mi.eval import evaluate  # noqa: E402
-from npr_mi.field.baseline import baseline_config, fit_baseline  # noqa: E402
-from npr_mi.field.config import preset as make_preset  # noqa: E402
-from npr_mi.field.fit import _Rays, _aligned, _initial_params, _integrator, _model_for, _to_dr, \
-    _normal_blur, _upsample, fit_data, fit_field, smoothed_normals  # noqa: E402
+from npr_mi.field.normals import normal_blur_voxels, smoothed_normals  # noqa: E402
+from npr_mi.fit import fit_data, fit_field  # noqa: E402
+from npr_mi.fit.config import preset as make_preset  # noqa: E402
+from npr_mi.fit.data import Rays  # noqa: E402
+from npr_mi.fit.loop import _model_for  # noqa: E402
+from npr_mi.fit.params import initial_params, stage_field, upload, upsample  # noqa: E402
+from npr_mi.jit import aligned  # noqa: E402
 from npr_mi.utils import atomic_path  # noqa: E402
 
 KEYS = ("psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "mask_iou")
@@ -56,25 +58,22 @@ def _dataset(scene: str, args) -> Path:
     return out
 
 
-def _curve(kind, data, test, cfg, n_eval):
+def _curve(data, test, cfg, n_eval):
     rows = []
     clock = [0.0]
 
     def cb(stage, field, model, entry):
         clock[0] += entry["seconds"]
-        rep = evaluate(field, test, max_views=n_eval, model=model if kind == "emissive" else None)
+        rep = evaluate(field, test, max_views=n_eval)
         row = {"stage": stage, "resolution": entry["resolution"], "iterations": entry["iterations"],
                "stage_seconds": entry["seconds"], "seconds": clock[0], "train_psnr": entry["psnr"],
                **{k: rep[k] for k in KEYS}, "render_ms_per_frame": rep["render_ms_per_frame"]}
         rows.append(row)
-        print(f"  {kind:8s} stage {stage} {entry['resolution']:4d}^3  {clock[0]:7.1f} s  "
+        print(f"  stage {stage} {entry['resolution']:4d}^3  {clock[0]:7.1f} s  "
               + "  ".join(f"{k}={row[k]:.4g}" if row[k] is not None else f"{k}=-" for k in KEYS),
               flush=True)
 
-    if kind == "emissive":
-        res = fit_baseline(data, cfg, seed=0, callback=cb)
-    else:
-        res = fit_field(data, cfg, seed=0, callback=cb)
+    res = fit_field(data, cfg, seed=0, callback=cb)
     return rows, res
 
 
@@ -88,33 +87,34 @@ def _step_timing(data, cfg, reps: int = 10) -> dict:
         "shadow grid 64³ instead of 128³": dict(specular=True, shadows=True, frozen=(), light_grid_res=64),
         "refinement (σ frozen, normal grid)": dict(specular=True, shadows=True, frozen=("sigma", "normal"),
                                                   refine=True),
-        "emissive baseline": dict(kind="emissive"),
     }
     R = cfg.resolutions[-1]
-    rays = _Rays(data, cfg.background)
+    rays = Rays(data, cfg.background)
     setups = {}
     for name, v in variants.items():
-        kind = v.get("kind", "shaded")
-        c = baseline_config(cfg) if kind == "emissive" else cfg
+        c = cfg
         lights = data.lights if v.get("shadows", True) else \
             [L for L in data.lights if L.get("type") == "constant"] or [{"type": "constant", "radiance": [0.5] * 3}]
         d = type(data)(data.cameras, data.images, lights, data.bbox_min, data.bbox_max, False)
         if "light_grid_res" in v:
             c = c.replace(light_grid_res=v["light_grid_res"])
-        model = _model_for(d, c, kind, v.get("specular", False))
-        params = _upsample(_initial_params(d, c, model), R)
+        spec = v.get("specular", False)
+        params = upsample(initial_params(d, c, spec, unknown_lights=not d.lights), R)
         if v.get("refine"):
-            params["normal"] = smoothed_normals(params["sigma"][..., 0], _normal_blur(c, R), c.normal_sigma_sat)
-            model.use_normal_grid = True
+            params["normal"] = smoothed_normals(params["sigma"][..., 0],
+                                                normal_blur_voxels(c.normal_grid_blur, R), c.normal_sigma_sat)
+        model = _model_for(d, c, stage_field(d, params), spec)
+        model.use_normal_grid = bool(v.get("refine"))
         tens = {}
         for k, a in params.items():
-            t = _to_dr(k, a)
+            t = upload(a)
             if k not in v.get("frozen", ()):
                 dr.enable_grad(t)
             tens[k] = t
         model.set_params(tens)
         model.refresh_shadows(c.light_grid_res)
-        integ = _integrator(c)
+        integ = mi.load_dict({"type": "field_fit", "step_scale": float(c.step_scale),
+                              "normal_weight": float(c.weights.normal)})
         integ.model = model
         setups[name] = (integ, tens, c.batch_rays)
     times = {name: [] for name in variants}
@@ -123,7 +123,7 @@ def _step_timing(data, cfg, reps: int = 10) -> dict:
             rng = np.random.default_rng([0, it])
             idx = rng.integers(0, len(rays), B)
             o, dd, _, _ = rays.batch(idx)
-            jit = mi.Float(_aligned(rng.random(B, dtype=np.float32)))
+            jit = mi.Float(aligned(rng.random(B, dtype=np.float32)))
             t0 = time.perf_counter()
             with dr.suspend_grad():
                 L, A = integ.march(dr.ADMode.Primal, o, dd, jit)
@@ -152,8 +152,8 @@ def _plot(results, path):
               ("albedo_psnr", "albedo PSNR (dB)"), ("depth_rel_err", "depth rel. error")]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for si, (scene, r) in enumerate(results.items()):
-        for ki, (kind, style) in enumerate((("inverse_rendering", "-o"), ("emissive_baseline", "--s"))):
-            colour = colours[(2 * si + ki) % len(colours)]
+        for ki, (kind, style) in enumerate((("inverse_rendering", "-o"),)):
+            colour = colours[si % len(colours)]
             rows = r[kind]
             t = [x["seconds"] for x in rows]
             for ax, (k, label) in zip(axes, panels):
@@ -183,7 +183,6 @@ def main(argv=None):
     p.add_argument("--preset", default="default")
     p.add_argument("--eval-views", type=int, default=8, help="test views measured after each stage")
     p.add_argument("--data-dir", default="/tmp/npr_mi_bench")
-    p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--iter-scale", type=float, default=1.0, help="scale the preset's iterations (smoke runs)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fit_time_vs_error"))
     p.add_argument("--step-timing-only", action="store_true",
@@ -206,11 +205,7 @@ def main(argv=None):
                 print(f"  step time {k:36s} x{v:.2f}", flush=True)
             results[scene] = r
             continue
-        r["inverse_rendering"], _ = _curve("shaded", data, test, cfg, args.eval_views)
-        if not args.no_baseline:
-            r["emissive_baseline"], _ = _curve("emissive", data, test, cfg, args.eval_views)
-        else:
-            r["emissive_baseline"] = []
+        r["inverse_rendering"], _ = _curve(data, test, cfg, args.eval_views)
         r["step_timing"] = _step_timing(data, cfg)
         for k, v in r["step_timing"]["ratio_vs_full"].items():
             print(f"  step time {k:32s} x{v:.2f}", flush=True)

@@ -8,7 +8,7 @@ the normal AOV over the ground-truth foreground of the 16 test views for:
 * ``cubic`` — the gradient of σ's cubic B-spline (no normal grid);
 * ``raw:B`` — the normal grid of σ smoothed by a Gaussian of ``B`` voxels;
 * ``sat:S:B`` — the grid of the saturated occupancy ``min(σ/S, 1)`` smoothed by ``B`` voxels
-  (what fits store, see :func:`npr_mi.field.fit.smoothed_normals`).
+  (what fits store, see :func:`npr_mi.field.normals.smoothed_normals`).
 
 The error is split into pixels within 2 px of a ground-truth silhouette/border line, of a
 crease line, and the rest.  Writes ``benchmarks/results/normals.json`` and ``normals.png``.
@@ -36,7 +36,7 @@ import mitsuba as mi  # noqa: E402
 
 import npr_mi  # noqa: E402,F401
 from npr_mi.data import load_dataset  # noqa: E402
-from npr_mi.field.fit import smoothed_normals  # noqa: E402
+from npr_mi.field.normals import smoothed_normals  # noqa: E402
 from npr_mi.field.io import load_field  # noqa: E402
 from npr_mi.field.march import render_aovs  # noqa: E402
 from npr_mi.field.voxelize import field_from_mesh  # noqa: E402

@@ -6,12 +6,34 @@ Every verb validates its arguments up front; bad input ends with a one-line
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
 
 class CLIError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's error format: one line ``npr-mi: error: ...`` and exit status 2."""
+
+    def error(self, message):
+        import re
+
+        verb = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        where = f" {verb}" if verb else ""
+        message = re.sub(r"^argument (\S+): \1: ", r"argument \1: ", message)  # the type's message names it too
+        self.exit(2, f"npr-mi: error: {verb + ': ' if verb else ''}{message} (see npr-mi{where} --help)\n")
+
+
+#: Upper bounds of the size arguments, checked before anything is allocated.
+MAX_RENDER_RES = 4096
+MAX_RENDER_SPP = 64
+MAX_RENDER_RAYS = 1 << 26      # res² · spp rays of one view
+MAX_LINE_WEIGHT = 32.0          # pixels; a stroke of width w visits (2w+1)² offsets of every pixel
+MAX_VIEWS = 3600
+from .video import MAX_FPS, MIN_FPS  # noqa: E402,F401  (the frame rates a video accepts)
 
 
 def _int_at_least(name, lo):
@@ -43,23 +65,48 @@ def _iterations(s):
         raise argparse.ArgumentTypeError(f"--iterations: expected comma-separated integers, got {s!r}")
     if not v or any(i < 0 for i in v):
         raise argparse.ArgumentTypeError(f"--iterations: expected counts >= 0, got {s!r}")
+    if sum(v) == 0:
+        raise argparse.ArgumentTypeError(f"--iterations: at least one stage needs iterations > 0, got {s!r} "
+                                         f"(a fit without iterations has nothing to measure)")
+    if any(i > 10_000_000 for i in v):
+        raise argparse.ArgumentTypeError(f"--iterations: at most 10000000 per stage, got {s!r}")
     return v
 
 
-def _fit_config(preset_name, iterations):
-    """The preset's FitConfig, with ``--iterations`` (one count per stage) applied."""
-    from npr_mi.field.config import preset
+def _fit_config(preset_name, iterations, config_path=None):
+    """The preset's FitConfig, with the fields of ``--config`` and ``--iterations`` (one count per
+    stage) applied."""
+    from npr_mi.fit.config import FitConfig, preset
 
     cfg = preset(preset_name)
-    if iterations is None:
-        return cfg
-    if len(iterations) != len(cfg.resolutions):
-        raise CLIError(f"argument --iterations: preset {preset_name!r} has {len(cfg.resolutions)} stages "
-                       f"({', '.join(map(str, cfg.resolutions))}), got {len(iterations)} counts")
-    return cfg.replace(iterations=iterations)
+    if config_path is not None:
+        import json
+
+        try:
+            text = open(config_path, encoding="utf-8").read()
+        except OSError as e:
+            raise CLIError(f"--config {config_path}: cannot be read ({e.strerror or type(e).__name__})")
+        try:
+            d = json.loads(text)
+        except ValueError as e:
+            raise CLIError(f"--config {config_path}: not valid JSON ({str(e).splitlines()[0]})")
+        try:
+            cfg = FitConfig.from_dict(d, base=cfg)
+        except (ValueError, TypeError) as e:
+            raise CLIError(f"--config {config_path}: {str(e).splitlines()[0]}")
+    if iterations is not None:
+        if len(iterations) != len(cfg.resolutions):
+            raise CLIError(f"argument --iterations: preset {preset_name!r} has {len(cfg.resolutions)} stages "
+                           f"({', '.join(map(str, cfg.resolutions))}), got {len(iterations)} counts")
+        cfg = cfg.replace(iterations=iterations)
+    if sum(cfg.iterations) + int(getattr(cfg, "refine_iterations", 0) or 0) <= 0:
+        what = "--config" if iterations is None else "--iterations"
+        raise CLIError(f"argument {what}: the fit has no iterations at all (a fit without iterations has "
+                       f"nothing to measure)")
+    return cfg
 
 
-from .field.config import PRESETS as FIT_PRESETS  # noqa: E402
+from .fit.config import PRESETS as FIT_PRESETS  # noqa: E402
 
 # ---------------------------------------------------------------- verbs ---
 # Each verb: a `_add_<verb>(sub)` that declares its arguments and a
@@ -110,12 +157,26 @@ def _add_dataset(sub):
 def _cmd_dataset(args):
     from npr_mi.data.dataset import make_dataset
 
+    from npr_mi.utils import check_output
+
     cfg = _dataset_config(args)
     if not os.path.isfile(args.scene):
         raise CLIError(f"SCENE {args.scene}: no such scene file")
+    check_output(args.out, "OUT", _scene_inputs(args.scene), folder=True, replaces=True)
     out = make_dataset(args.scene, args.out, cfg, overwrite=args.overwrite)
     print(f"wrote {out}: {cfg.views} train + {cfg.test_views} test views, {cfg.res}x{cfg.res}, {cfg.spp} spp")
     return 0
+
+
+def _scene_inputs(scene):
+    """``(label, path)`` of a scene file and every file it references (meshes, textures, includes)."""
+    from npr_mi.pipeline import scene_files
+
+    try:
+        files = scene_files(scene)
+    except (OSError, ValueError):  # reported with its file name when the scene is loaded
+        files = [scene]
+    return [("SCENE", scene)] + [("SCENE file", f) for f in files if str(f) != str(scene)]
 
 
 @verb
@@ -144,13 +205,14 @@ def _cmd_demo(args):
     scene = Path(args.scene) if args.scene else default_scene()
     if not scene.is_file():
         raise CLIError(f"--scene {scene}: no such scene file")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"--out {out}: exists and is not a directory")
+    from npr_mi.utils import check_output
+
+    out = check_output(args.out, "--out", _scene_inputs(scene), folder=True)
     fit_cfg = _fit_config(args.preset, args.iterations)
     report = run_demo(out, scene, cfg, DemoConfig(preset=args.preset, seed=args.seed), fit_config=fit_cfg)
     keys = ("psnr", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "mask_iou")
-    print(json.dumps({k: round(float(report[k]), 4) for k in keys if report.get(k) is not None}))
+    vals = {k: float(report[k]) for k in keys if isinstance(report.get(k), (int, float))}
+    print(json.dumps({k: round(v, 4) if math.isfinite(v) else None for k, v in vals.items()}, allow_nan=False))
     return 0
 
 
@@ -161,10 +223,14 @@ def _cmd_demo(args):
 @verb
 def _add_fit(sub):
     sp = sub.add_parser("fit", help="fit a field to a dataset by inverse volume rendering")
-    sp.add_argument("dataset", metavar="DATASET", help="dataset folder (NeRF layout)")
-    sp.add_argument("out", metavar="OUT.npz", help="fitted field file (written atomically)")
+    sp.add_argument("dataset", metavar="DATASET", nargs="?", help="dataset folder (NeRF layout)")
+    sp.add_argument("out", metavar="OUT.npz", nargs="?", help="fitted field file (written atomically)")
     sp.add_argument("--preset", default="default", choices=FIT_PRESETS,
                     help="schedule and loss weights (default %(default)s)")
+    sp.add_argument("--config", default=None, metavar="CONFIG.json",
+                    help="JSON object of FitConfig fields overriding the preset's (see --print-config)")
+    sp.add_argument("--print-config", action="store_true",
+                    help="print the resolved fit config (preset, --config, --iterations) as JSON and exit")
     sp.add_argument("--resume", action="store_true",
                     help="continue from OUT.npz.ckpt.npz, the checkpoint of the last finished stage")
     sp.add_argument("--seed", type=_nonneg_int("--seed"), default=0, help="seed of the ray batches")
@@ -174,30 +240,80 @@ def _add_fit(sub):
                     help="ignore lights.json and estimate an SH environment (plus one sun)")
     sp.add_argument("--iterations", type=_iterations, default=None, metavar="N,N,...",
                     help="iterations per stage instead of the preset's")
+    sp.add_argument("--bbox", type=_bbox_arg, default=None, metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX",
+                    help="box of the field, e.g. --bbox=-1.5,-1.5,-1.5,1.5,1.5,1.5 (default: a cube "
+                         "around the visual hull of the masks)")
+    _reader_options(sp)
     sp.set_defaults(func=_cmd_fit)
+
+
+def _bbox_arg(s):
+    """``--bbox XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX``."""
+    from npr_mi.data.bbox import parse_bbox
+
+    try:
+        return parse_bbox(s)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"--bbox: {e}")
+
+
+def _reader_options(sp):
+    """Options of the dataset readers (masks of RGB images, paths leaving the dataset folder)."""
+    sp.add_argument("--mask-from-background", default=None, metavar="COLOR",
+                    help="object masks of RGB images on a plain background: the background colour as "
+                         "stored in the files (R,G,B in [0, 1], #rrggbb, white or black)")
+    sp.add_argument("--tolerance", type=float, default=None,
+                    help="per-channel tolerance of --mask-from-background (default 0.04)")
+    sp.add_argument("--allow-outside-paths", action="store_true",
+                    help="accept absolute paths and paths leaving the dataset folder in its files")
+
+
+def _read_dataset(args, split):
+    """Load ``args.dataset`` (any supported layout) with the reader options."""
+    from npr_mi.data.parsers import DEFAULT_TOLERANCE, load_dataset
+
+    if args.tolerance is not None and args.mask_from_background is None:
+        raise CLIError("argument --tolerance: only meaningful with --mask-from-background")
+    tol = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
+    if not 0.0 <= tol < 1.0:
+        raise CLIError(f"argument --tolerance: expected a number in [0, 1), got {args.tolerance}")
+    return load_dataset(args.dataset, split, mask_from_background=args.mask_from_background,
+                        tolerance=tol, allow_outside_paths=args.allow_outside_paths)
 
 
 def _cmd_fit(args):
     from pathlib import Path
 
-    from npr_mi.field.fit import fit
+    from npr_mi.fit import fit
 
+    cfg = _fit_config(args.preset, args.iterations, args.config)
+    if args.print_config:
+        import json
+
+        print(json.dumps(cfg.to_dict(), indent=2))
+        return 0
+    if args.dataset is None or args.out is None:
+        raise CLIError("the following arguments are required: DATASET, OUT.npz")
     ds = Path(args.dataset)
     if not ds.is_dir():
         raise CLIError(f"DATASET {ds}: no such dataset folder")
-    if not (ds / "transforms_train.json").is_file():
-        raise CLIError(f"DATASET {ds}: no transforms_train.json")
     out = Path(args.out)
     if out.suffix != ".npz":
         raise CLIError(f"OUT {out}: expected a .npz file name")
-    if out.exists() and out.is_dir():
-        raise CLIError(f"OUT {out}: is a directory")
-    cfg = _fit_config(args.preset, args.iterations)
-    res = fit(ds, out, preset=args.preset, resume=args.resume, seed=args.seed, config=cfg,
-              specular=False if args.no_specular else None, hide_lights=args.hide_lights)
+    from npr_mi.utils import check_output
+
+    check_output(out, "OUT", [("DATASET", ds)])
+    args.output = f"OUT {out}"
+    data = _read_dataset(args, "train")
+    res = fit(data, out, preset=args.preset, resume=args.resume, seed=args.seed, config=cfg,
+              specular=False if args.no_specular else None, hide_lights=args.hide_lights,
+              bbox=args.bbox)
     for s in res.stats:
+        psnr = s.get("psnr")
+        psnr = f"{psnr:.2f} dB" if isinstance(psnr, (int, float)) and psnr == psnr and abs(psnr) != float("inf") \
+            else "n/a (no iterations)"
         print(f"stage {s['stage']} {s['resolution']}^3: {s['iterations']} it, {s['seconds']:.1f} s, "
-              f"train PSNR {s['psnr']:.2f} dB")
+              f"train PSNR {psnr}")
     print(f"wrote {out}")
     return 0
 
@@ -211,6 +327,7 @@ def _add_eval(sub):
     sp.add_argument("--split", default="test", help="split to measure (default %(default)s)")
     sp.add_argument("--max-views", type=_positive_int("--max-views"), default=None,
                     help="measure only the first N views")
+    _reader_options(sp)
     sp.set_defaults(func=_cmd_eval)
 
 
@@ -219,21 +336,30 @@ def _cmd_eval(args):
     from pathlib import Path
 
     from npr_mi.eval import evaluate
-    from npr_mi.utils import atomic_path
+    from npr_mi.field.io import load_field
+    from npr_mi.utils import check_output, finite_json, note, write_json
 
     if not Path(args.fit).is_file():
         raise CLIError(f"FIT {args.fit}: no such file")
     if not Path(args.dataset).is_dir():
         raise CLIError(f"DATASET {args.dataset}: no such dataset folder")
-    rep = evaluate(args.fit, args.dataset, split=args.split, max_views=args.max_views)
+    if args.json is not None:
+        check_output(args.json, "--json", [("FIT", args.fit), ("DATASET", args.dataset)])
+    field = load_field(args.fit)
+    if field.albedo is None:
+        raise CLIError(f"FIT {args.fit}: holds density only (no albedo grid): eval re-shades the test views "
+                       f"with a fitted appearance; measure a field written by npr-mi fit")
+    rep = evaluate(field, _read_dataset(args, args.split), split=args.split, max_views=args.max_views)
+    rep, nulled = finite_json(rep)
     keys = ("psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "mask_iou",
             "render_ms_per_frame", "fit_seconds")
     for k in keys:
         v = rep.get(k)
         print(f"{k:>20s}: {v:.4g}" if isinstance(v, float) else f"{k:>20s}: {v}")
+    for k in nulled:
+        note(f"{k} is not a finite number (nothing to measure it on) and is reported as null")
     if args.json:
-        with atomic_path(args.json, suffix=".json") as tmp:
-            Path(tmp).write_text(json.dumps(rep, indent=2))
+        write_json(args.json, rep)
         print(f"wrote {args.json}")
     return 0
 
@@ -259,8 +385,16 @@ def _cmd_export_mesh(args):
             args.level = float(args.level)
         except ValueError:
             raise CLIError(f"argument --level: expected 'auto' or a number, got {args.level!r}")
+    from .field.export import MESH_FORMATS
+    from .utils import check_output
+
     if not os.path.isfile(args.fit):
         raise CLIError(f"{args.fit}: no such fit file")
+    ext = os.path.splitext(args.out)[1].lower()
+    if ext not in MESH_FORMATS:
+        raise CLIError(f"OUT {args.out}: unsupported mesh format {ext or '(none)'!r} "
+                       f"(use {', '.join(MESH_FORMATS)})")
+    check_output(args.out, "OUT", [("FIT", args.fit)])
     info = export_mesh(load_field(args.fit), args.out, level=args.level)
     print(f"wrote {info['path']}: {info['vertices']} vertices, {info['faces']} faces, level {info['level']:.4g}")
     return 0
@@ -321,9 +455,18 @@ def _cmd_render(args):
     except ValueError as e:
         raise CLIError(f"argument --light: {e}")
     try:
-        kind, _ = parse_views(args.views)
+        kind, n_views = parse_views(args.views)
     except ValueError as e:
         raise CLIError(f"argument --views: {e}")
+    if n_views is not None and n_views > MAX_VIEWS:
+        raise CLIError(f"argument --views: at most orbit:{MAX_VIEWS}, got {args.views!r}")
+    if args.res is not None and args.res > MAX_RENDER_RES:
+        raise CLIError(f"argument --res: at most {MAX_RENDER_RES} pixels, got {args.res}")
+    if args.spp > MAX_RENDER_SPP:
+        raise CLIError(f"argument --spp: at most {MAX_RENDER_SPP} rays per pixel, got {args.spp}")
+    if args.res is not None and args.res * args.res * args.spp > MAX_RENDER_RAYS:
+        raise CLIError(f"argument --spp: at most {max(1, MAX_RENDER_RAYS // (args.res * args.res))} at --res "
+                       f"{args.res} (res² x spp <= {MAX_RENDER_RAYS} rays per view), got {args.spp}")
     if args.dataset is not None and not Path(args.dataset).is_dir():
         raise CLIError(f"argument --dataset: {args.dataset}: no such dataset folder")
     if args.video is not None:
@@ -333,8 +476,11 @@ def _cmd_render(args):
             check_video_path(args.video)
         except ValueError as e:
             raise CLIError(f"argument --{e}")
-    if args.fps is not None and not (args.fps > 0 and args.fps < float("inf")):
-        raise CLIError(f"argument --fps: must be a finite number > 0, got {args.fps}")
+    if args.fps is not None and not (MIN_FPS <= args.fps <= MAX_FPS):
+        raise CLIError(f"argument --fps: expected a number in [{MIN_FPS:g}, {MAX_FPS:g}] frames per second, "
+                       f"got {args.fps:g}")
+    if args.fps is not None and args.video is None:
+        raise CLIError("argument --fps: only meaningful with --video")
     try:
         bg = parse_background(args.background)
     except ValueError as e:
@@ -345,11 +491,14 @@ def _cmd_render(args):
         if not eq or not name.strip():
             raise CLIError(f"argument --param: expected NAME=VALUE, got {item!r}")
         params[name.strip()] = value.strip()
-    if params:
-        if args.style not in ("blinn_phong", "specular", "gooch", "toon"):
-            raise CLIError(f"argument --param: style {args.style} takes no parameters")
+    from npr_mi.shading.formulas import STYLES as SHADED_STYLES
+
+    if params and args.style not in SHADED_STYLES:
+        raise CLIError(f"argument --param: style {args.style} takes no parameters")
+    style = None  # the style's typed parameters, built once here and passed down
+    if args.style in SHADED_STYLES:
         try:
-            style_params(args.style, params)
+            style = style_params(args.style, params)
         except ValueError as e:
             raise CLIError(f"argument --{e}")
     from npr_mi.edges import LinesConfig, parse_line_weight
@@ -358,18 +507,29 @@ def _cmd_render(args):
         weight = parse_line_weight(args.line_weight)
     except ValueError as e:
         raise CLIError(f"argument --line-weight: {e}")
+    if max(weight) > MAX_LINE_WEIGHT:
+        raise CLIError(f"argument --line-weight: at most {MAX_LINE_WEIGHT:g} pixels, got {args.line_weight!r}")
     edges = args.edges or ("scan-opacity" if args.style == "lines" else "none")
-    if (edges != "none" or args.creases != "none") and args.style not in (
-            "blinn_phong", "specular", "gooch", "toon", "lines"):
+    if (edges != "none" or args.creases != "none") and args.style not in tuple(SHADED_STYLES) + ("lines",):
         raise CLIError(f"argument --edges/--creases: lines are drawn on the shaded styles and 'lines', "
                        f"not {args.style}")
     lines = LinesConfig(edges=edges, creases=args.creases, line_weight=weight, line_style=args.line_style)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"argument --out: {out} exists and is not a folder")
-    files = render_fit(args.fit, style=args.style, out_dir=out, light=args.light, views=args.views,
-                       res=args.res, background=bg, params=params, dataset=args.dataset, spp=args.spp,
-                       lines=lines, video=args.video, fps=args.fps)
+    from npr_mi.utils import check_output
+
+    inputs = [("FIT", args.fit), ("--dataset", args.dataset)]
+    out = check_output(args.out, "--out", inputs, folder=True)
+    if args.video is not None:
+        check_output(args.video, "--video", inputs)
+    if args.style == "rgb":
+        from npr_mi.field.io import load_field
+
+        if load_field(args.fit).albedo is None:
+            raise CLIError(f"FIT {args.fit}: holds density only (no albedo grid), so it has no appearance to "
+                           f"render in style rgb; use a geometric style (depth, normal, gooch, lines...)")
+    files = _render_swapped(out, lambda tmp: render_fit(
+        args.fit, style=args.style, out_dir=tmp, light=args.light, views=args.views, res=args.res,
+        background=bg, params=style, dataset=args.dataset, spp=args.spp, lines=lines, video=args.video,
+        fps=args.fps), keep=[p for _, p in inputs if p])
     n = sum(1 for f in files if Path(f).suffix == ".png")
     print(f"wrote {n} {args.style} view(s) to {out}")
     if args.video is not None:
@@ -377,12 +537,84 @@ def _cmd_render(args):
     return 0
 
 
+_RENDER_FILE = None  # compiled on first use: the names render writes, <style>_<i:03d>.png/.exr
+
+
+def _render_swapped(out, render, keep=()):
+    """Run ``render(tmp)`` into a temporary folder inside ``out``, then put its files in place.
+
+    The files of the earlier render in ``out`` (those its ``render.json`` lists, and any
+    ``<style>_<NNN>.png/.exr``) are removed first, so ``out`` never mixes frames of two
+    runs; other files are kept, and so are the paths in ``keep`` (the inputs).  On
+    failure or interruption nothing of the new render is left.
+    """
+    import json
+    import re
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from npr_mi.utils import remove_stale_temporaries, temp_prefix, write_json
+
+    global _RENDER_FILE
+    if _RENDER_FILE is None:
+        _RENDER_FILE = re.compile(rf"^(?:{'|'.join(map(re.escape, RENDER_STYLES))})_\d{{3,}}\.(?:png|exr)$")
+    out = Path(out)
+    for k in keep:
+        rk = Path(os.path.realpath(k))
+        if rk.parent == Path(os.path.realpath(out)) and (_RENDER_FILE.match(rk.name) or rk.name == "render.json"):
+            raise CLIError(f"--out {out}: holds the input {k} under the name of a render output; "
+                           f"write the render elsewhere")
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out / "render")
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(out / "render"), dir=out))
+    try:
+        try:
+            files = render(tmp)
+        except ValueError as e:  # an output error names the temporary folder: name --out instead
+            if str(tmp) in str(e):
+                raise type(e)(str(e).replace(str(tmp), str(out))) from None
+            raise
+        info_path = tmp / "render.json"
+        info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+        new = sorted(p.name for p in tmp.iterdir() if p.is_file() and p.name != "render.json")
+        info["files"] = new
+        write_json(info_path, info)
+        keep = {Path(os.path.realpath(k)) for k in keep}
+        old = set()
+        try:
+            listed = json.loads((out / "render.json").read_text()).get("files", [])
+            old |= {str(f) for f in listed if isinstance(f, str) and "/" not in f and f not in ("", ".", "..")}
+        except (OSError, ValueError, AttributeError):
+            pass
+        old |= {p.name for p in out.iterdir() if p.is_file() and _RENDER_FILE.match(p.name)}
+        for name in sorted(old):
+            p = out / name
+            if Path(os.path.realpath(p)) not in keep and p.is_file():
+                p.unlink()
+        for name in new:
+            os.replace(tmp / name, out / name)
+        os.replace(info_path, out / "render.json")
+        moved = {str(tmp / name): out / name for name in new + ["render.json"]}
+        return [moved.get(str(f), Path(f)) for f in files]
+    except BaseException:
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 # ----------------------------------------------------------------- main ---
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="npr-mi", description=__doc__.splitlines()[0])
+    p = _Parser(prog="npr-mi", description=__doc__.splitlines()[0])
     p.add_argument("--variant", default=None,
                    help="Mitsuba variant (default: $NPR_MI_VARIANT or llvm_ad_rgb)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--threads", type=_int_at_least("--threads", 1), default=None, metavar="N",
+                   help="CPU worker threads of Dr.Jit (default: one per core); with 1 a fit is "
+                        "bit-for-bit reproducible, with more its metrics agree within a tolerance")
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
     for add in VERBS:
         add(sub)
@@ -390,19 +622,72 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.quiet:
-        os.environ["NPR_MI_QUIET"] = "1"
+    args = None
+    sys.unraisablehook = _quiet_unraisable
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if args.quiet:
+            os.environ["NPR_MI_QUIET"] = "1"
         import npr_mi
 
         npr_mi.set_variant(args.variant)
+        if args.threads is not None:
+            import drjit as dr
+
+            dr.set_thread_count(args.threads)
         return int(args.func(args) or 0)
-    except (CLIError, ValueError, FileNotFoundError, PermissionError) as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f"npr-mi: error: {msg}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        print("npr-mi: interrupted", file=sys.stderr, flush=True)
+        return 130
+    except (CLIError, ValueError) as e:
+        if _interrupted(e):
+            print("npr-mi: interrupted", file=sys.stderr, flush=True)
+            return 130
+        return _fail(str(e) or type(e).__name__)
+    except RecursionError:
+        return _fail("input nested too deeply to read")
+    except MemoryError:
+        return _fail("out of memory (try a smaller --res, --spp or fewer views)")
+    except Exception as e:
+        if _interrupted(e):  # e.g. an ImportError of an extension whose initialisation SIGINT broke
+            print("npr-mi: interrupted", file=sys.stderr, flush=True)
+            return 130
+        if not isinstance(e, OSError):
+            raise
+        # input/output failures (permissions, full disk, vanished files): name the file
+        import errno
+
+        what = e.filename if e.filename is not None else ""
+        reason = e.strerror or str(e) or type(e).__name__
+        if not what and e.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS, errno.EIO):
+            what = getattr(args, "output", None) or ""  # a write without a file name: the verb's output
+            reason = f"cannot write ({reason})"
+        return _fail(f"{what}: {reason}" if what else reason)
+
+
+def _interrupted(e: BaseException) -> bool:
+    """True when a KeyboardInterrupt lies in the cause / context chain of ``e``."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _quiet_unraisable(unraisable):
+    """Errors in destructors after a failed write (a writer closing its file again) are not news."""
+    if isinstance(unraisable.exc_value, OSError):
+        return
+    sys.__unraisablehook__(unraisable)
+
+
+def _fail(msg: str) -> int:
+    lines = [ln for ln in str(msg).splitlines() if ln.strip()]
+    print(f"npr-mi: error: {lines[0] if lines else msg}", file=sys.stderr, flush=True)
+    return 2
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .utils import atomic_path
+from .utils import atomic_path, finite_json, write_json
 
 #: Styles of the demo: (folder, style, lines) — lines are (edges, creases).
 DEMO_STYLES = (
@@ -130,8 +130,8 @@ def run_demo(out="out/demo", scene=None, settings=None, config: DemoConfig | Non
     t0 = time.perf_counter()
     report = evaluate(field, test)
     times["eval_s"] = time.perf_counter() - t0
-    with atomic_path(out / "eval.json") as tmp:
-        tmp.write_text(json.dumps(report, indent=2, default=float))
+    report, _ = finite_json(report)  # strict JSON: a metric without data is null, never NaN
+    write_json(out / "eval.json", report)
     log(f"wrote {out / 'eval.json'}")
 
     light = light_spec(test.lights)
@@ -149,7 +149,7 @@ def run_demo(out="out/demo", scene=None, settings=None, config: DemoConfig | Non
     summary_sheet(test, field, renders, report, out / "summary.png", title=f"{scene.stem} — npr-mi demo")
     log(f"wrote {out / 'summary.png'}")
     with atomic_path(key_file) as tmp:
-        tmp.write_text(json.dumps({"key": key, "fit": ft.key, "dataset": ds.key}, indent=2))
+        tmp.write_text(json.dumps({"key": key, "fit": ft.key, "dataset": ds.key}, indent=2, allow_nan=False))
     return {**report, "reused": False, "timings": times}
 
 
@@ -160,9 +160,9 @@ SUMMARY_METRICS = (("psnr", "PSNR (dB)"), ("psnr_fg", "PSNR fg (dB)"), ("albedo_
 
 
 def _srgb(x):
-    import colour
+    from .images import encode_srgb
 
-    return np.clip(colour.cctf_encoding(np.clip(np.nan_to_num(x), 0.0, 1.0), function="sRGB"), 0.0, 1.0)
+    return encode_srgb(x)
 
 
 def _depth_vis(depth, mask):
@@ -191,13 +191,13 @@ def _lines_vis(*maps):
 
 def summary_sheet(test, field, renders: dict, report: dict, path, view: int = 0, title: str = "") -> Path:
     """Contact sheet: ground truth beside ours (RGB, albedo, depth, normal, lines), the styles, the metrics."""
-    import imageio.v3 as iio
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .field.fit import model_from_field, render_rgb
+    from .images import read_png
+    from .field.shading_model import ShadingModel, render_rgb
     from .field.march import render_aovs
 
     cam = test.cameras[view]
@@ -207,10 +207,11 @@ def summary_sheet(test, field, renders: dict, report: dict, path, view: int = 0,
     gt_rgb = img[..., :3] * img[..., 3:] + (1.0 - img[..., 3:])  # over white
     aovs = render_aovs(field, cam, aovs=("albedo", "depth", "normal", "opacity"))
     op = aovs["opacity"][..., None]
-    rgb, alpha = render_rgb(model_from_field(field, test.lights), cam)
-    bg = np.asarray(model_from_field(field, test.lights).background, np.float32)
+    model = ShadingModel.from_field(field, test.lights)
+    rgb, alpha = render_rgb(model, cam)
+    bg = np.asarray(model.background, np.float32)
     ours_rgb = rgb + (1.0 - alpha[..., None]) * (1.0 - bg)
-    line_png = iio.imread(renders["lines"][view]).astype(np.float32) / 255.0
+    line_png = read_png(renders["lines"][view])
     rows = [
         ("ground truth", [_srgb(gt_rgb), _srgb(gt["albedo"] * mask[..., None] + (1 - mask[..., None])),
                           _depth_vis(gt["depth"], mask), _normal_vis(gt["normal"], mask),
@@ -220,7 +221,7 @@ def summary_sheet(test, field, renders: dict, report: dict, path, view: int = 0,
                   line_png[..., :3]]),
     ]
     cols = ["RGB", "albedo", "depth", "normal", "lines"]
-    styles = [(n, iio.imread(renders[n][view]).astype(np.float32)[..., :3] / 255.0) for n in renders]
+    styles = [(n, read_png(renders[n][view])[..., :3]) for n in renders]
     ncol = max(len(cols), len(styles))
     fig, axes = plt.subplots(3, ncol + 1, figsize=(2.4 * (ncol + 1), 7.6),
                              gridspec_kw={"width_ratios": [1] * ncol + [1.5]})

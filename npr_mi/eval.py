@@ -12,9 +12,10 @@ Report keys
 ``psnr_fg``            the same over the ground-truth foreground only
 ``albedo_psnr``        foreground PSNR of the albedo AOV after per-channel median scaling
                        (NeRFactor / TensoIR protocol), pooled over views; None for a field
-                       without albedo (the emissive baseline)
+                       without albedo
 ``normal_mae_deg``     mean angular error of the normal AOV over the ground-truth foreground (degrees)
-``depth_rel_err``      median |depth − gt| / gt over the foreground (depth along the ray)
+``depth_rel_err``      median |depth − gt| / gt over the foreground (depth along the ray); None
+                       for a dataset without depth ground truth
 ``mask_iou``           IoU of opacity > 0.5 with the ground-truth mask, pooled over views
 ``render_ms_per_frame`` mean wall milliseconds of one AOV render (albedo, depth, normal, opacity;
                        the first view includes kernel compilation)
@@ -40,10 +41,9 @@ def _load(dataset, split):
 
 
 def _usable_lights(lights):
-    from .field.fit import MODEL_LIGHT_TYPES
+    from .shading.lights import model_lights
 
-    lights = list(lights or [])
-    return lights if lights and all(L.get("type") in MODEL_LIGHT_TYPES for L in lights) else None
+    return model_lights(lights)
 
 
 def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
@@ -65,7 +65,7 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
     normals : str
         Normal mode of the AOV renderer.
     model : ShadingModel, optional
-        Forward model that renders the RGB (e.g. the emissive baseline's); default the
+        Forward model that renders the RGB; default the
         field's own shaded model lit by the dataset's lights.
 
     Returns
@@ -74,7 +74,7 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
         See the module docstring for the keys.
     """
     from . import metrics
-    from .field.fit import model_from_field, render_rgb
+    from .field.shading_model import ShadingModel, render_rgb
     from .field.grid import Field
     from .field.io import load_field
     from .field.march import render_aovs
@@ -90,7 +90,7 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
     bg = np.asarray(background, np.float32)
     lights = _usable_lights(ds.lights)
     if model is None:
-        model = model_from_field(field, lights=lights, background=tuple(bg.tolist()))
+        model = ShadingModel.from_field(field, lights=lights, background=tuple(bg.tolist()))
     step_scale = float((field.meta.get("fit_config") or {}).get("step_scale", 0.75))
 
     has_albedo = field.albedo is not None
@@ -115,8 +115,9 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
             alb_g.append(gt["albedo"])
         nrm_p.append(aov["normal"])
         nrm_g.append(gt["normal"])
-        dep_p.append(aov["depth"])
-        dep_g.append(gt["depth"])
+        if "depth" in gt:  # datasets without depth ground truth (TensoIR) score the rest
+            dep_p.append(aov["depth"])
+            dep_g.append(gt["depth"])
         msk_p.append(aov["opacity"])
         msk_g.append(mask.astype(np.float32))
     cat = lambda xs: np.concatenate(xs, axis=1)  # noqa: E731  (views side by side)
@@ -127,7 +128,8 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
         "psnr_fg": float(np.mean(psnr_fg)),
         "albedo_psnr": float(metrics.albedo_psnr(cat(alb_p), cat(alb_g), fg)) if has_albedo else None,
         "normal_mae_deg": float(metrics.normal_mae(cat(nrm_p), cat(nrm_g), fg)),
-        "depth_rel_err": float(metrics.depth_rel_err(cat(dep_p), cat(dep_g), fg)),
+        "depth_rel_err": (float(metrics.depth_rel_err(cat(dep_p), cat(dep_g), fg))
+                          if len(dep_g) == n else None),
         "mask_iou": float(metrics.mask_iou(cat(msk_p), cat(msk_g))),
         "render_ms_per_frame": 1e3 * float(np.mean(t_aov)),
         "rgb_ms_per_frame": 1e3 * float(np.mean(t_rgb)),

@@ -22,6 +22,39 @@ def aligned(a, dtype=None) -> np.ndarray:
     return out
 
 
+def upload(a, cls=None, dtype=np.float32):
+    """A Dr.Jit array of class ``cls`` holding numpy ``a`` (through :func:`aligned`).
+
+    The one way numpy data enters a kernel.  ``cls`` is looked up at call time
+    (variant-agnostic) and defaults to ``mi.Float``:
+
+    * a flat class (``mi.Float``, ``mi.UInt32``, ``mi.Bool``, …) gets ``a`` flattened;
+    * a 3-vector class (``mi.Point3f``, ``mi.Vector3f``, ``mi.Color3f``) gets
+      ``a`` of shape (..., 3), one aligned component at a time;
+    * ``mi.TensorXf`` keeps the shape of ``a``.
+
+    Parameters
+    ----------
+    a : array_like
+        The values (cast to ``dtype``).
+    cls : Dr.Jit array type, optional
+        The class to build (default ``mi.Float``).
+    dtype : numpy dtype
+        The element type of the upload (float32 for float classes, uint32 for
+        ``mi.UInt32``, bool for ``mi.Bool``).
+    """
+    cls = mi.Float if cls is None else cls
+    a = np.asarray(a, dtype=dtype)
+    if cls is mi.TensorXf:
+        return cls(aligned(a))
+    if dr.size_v(cls) == 3:
+        if a.shape[-1:] != (3,):
+            raise ValueError(f"upload: {cls.__name__} needs an array of shape (..., 3), got {a.shape}")
+        a = a.reshape(-1, 3)
+        return cls(*(upload(a[:, i], dr.value_t(cls), dtype) for i in range(3)))
+    return cls(aligned(a.reshape(-1)))
+
+
 #: Vectors whose largest component is below this are treated as zero.
 TINY = 1e-20
 

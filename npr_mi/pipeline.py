@@ -8,7 +8,7 @@ and rebuilt when anything that decides it changed:
   :class:`~npr_mi.data.dataset.DatasetConfig` settings and the dataset format
   version;
 * fit — :func:`fit_key`: the dataset's content (:func:`dataset_hash`, every
-  file of the folder), the :class:`~npr_mi.field.config.FitConfig`, the seed,
+  file of the folder), the :class:`~npr_mi.fit.config.FitConfig`, the seed,
   and the ``specular`` / ``hide_lights`` switches.
 
 The key of a finished output is written next to it (``dataset.key.json``,
@@ -216,7 +216,7 @@ def dataset_hash(dataset_dir) -> str:
 
 
 def _fit_config(preset, config):
-    from .field.config import FitConfig, preset as make_preset
+    from .fit.config import FitConfig, preset as make_preset
 
     if config is not None:
         if not isinstance(config, FitConfig):
@@ -231,10 +231,10 @@ def fit_key(dataset_dir, preset="default", config=None, seed: int = 0, specular=
             hide_lights: bool = False) -> str:
     """Content key of the fit of ``dataset_dir``: dataset content + fit config + seed + switches.
 
-    ``preset`` is a preset name or a :class:`~npr_mi.field.config.FitConfig`;
+    ``preset`` is a preset name or a :class:`~npr_mi.fit.config.FitConfig`;
     ``config`` (a FitConfig) overrides it.
     """
-    from .field.fit import CHECKPOINT_VERSION
+    from .fit.checkpoint import CHECKPOINT_VERSION
 
     cfg = _fit_config(preset, config)
     head = {"key_version": KEY_VERSION, "dataset": dataset_hash(dataset_dir), "config": cfg.to_dict(),
@@ -254,7 +254,7 @@ def _read_key(path: Path) -> dict:
 
 def _write_key(path: Path, record: dict) -> None:
     with atomic_path(path, suffix=".json") as tmp:
-        tmp.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+        tmp.write_text(json.dumps(record, indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
 def _up_to_date(key_file: Path, key: str, stamp) -> bool:
@@ -369,7 +369,8 @@ def ensure_fit(dataset_dir, preset="default", out_root=None, config=None, seed: 
     (``fit.npz.ckpt.npz``): a later call with the same key resumes from it,
     one with another key discards it.
     """
-    from .field.fit import checkpoint_path, fit
+    from .fit import fit
+    from .fit.checkpoint import checkpoint_path
 
     ds = Path(dataset_dir)
     if not ds.is_dir():

@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .shading.formulas import GOOCH_PRESETS, STYLES as SHADED_STYLES, resolve_style
+from .shading.formulas import GOOCH_PRESETS, STYLES as SHADED_STYLES, StyleParams, style_of
 from .shading.lights import parse_light
-from .shading.srgb import encode_srgb
+from .images import write_png  # noqa: F401  (the one PNG writer)
 from .utils import atomic_path, progress
 
 from .shading.field import RAW_STYLES, needed_aovs  # noqa: F401  (re-exported)
@@ -114,10 +114,14 @@ def parse_background(spec) -> tuple:
 def style_params(style: str, overrides: dict | None = None):
     """The parameter dataclass of a shading style with ``overrides`` (``{'shininess': '64'}``).
 
-    ``preset`` picks a Gooch preset; toon's ``thresholds``/``levels`` take
-    comma-separated numbers.  Unknown names raise ``ValueError`` naming them.
+    The boundary where a style name and its text parameters become the typed
+    object that is passed on to :func:`render_fit`, :func:`render_views` and
+    :func:`npr_mi.shading.field.shade_aovs`.  ``preset`` picks a Gooch
+    preset; toon's ``thresholds``/``levels`` take comma-separated numbers.
+    Unknown names raise ``ValueError`` naming them.
     """
-    name, _, params = resolve_style(style)
+    params = style_of(style)
+    name = params.style
     overrides = dict(overrides or {})
     if name == "gooch" and "preset" in overrides:
         preset = overrides.pop("preset")
@@ -179,17 +183,6 @@ def aov_picture(aovs: dict, name: str, background=(1.0, 1.0, 1.0)) -> np.ndarray
     return (a * img + (1.0 - a) * bg).astype(np.float32)
 
 
-def write_png(path, rgb: np.ndarray, srgb: bool = True) -> Path:
-    """Write (H, W, 3) values in [0, 1] as an 8-bit PNG (sRGB-encoded unless ``srgb=False``), atomically."""
-    import imageio.v3 as iio
-
-    x = encode_srgb(rgb) if srgb else np.clip(np.nan_to_num(np.asarray(rgb, np.float64)), 0.0, 1.0)
-    out = np.round(np.asarray(x) * 255.0).astype(np.uint8)
-    with atomic_path(path, suffix=".png") as tmp:
-        iio.imwrite(tmp, out, extension=".png")
-    return Path(path)
-
-
 # -------------------------------------------------------------- pipeline ---
 
 def render_views(aov_fn, cameras, style: str, out_dir, light=None, background=(1.0, 1.0, 1.0),
@@ -212,7 +205,8 @@ def render_views(aov_fn, cameras, style: str, out_dir, light=None, background=(1
     background : (3,) float
         Linear RGB behind the object.
     params : parameter dataclass, optional
-        The shading style's parameters (default: the style's defaults).
+        The shading style's parameters (:func:`style_params`; default: the
+        style's defaults).
     rgb_fn : callable, optional
         ``rgb_fn(camera) -> (rgb over background, opacity)`` for ``style='rgb'``.
     has_roughness : bool
@@ -238,8 +232,8 @@ def render_views(aov_fn, cameras, style: str, out_dir, light=None, background=(1
     light = parse_light(light)
     bg = parse_background(background)
     if style in SHADED_STYLES:
-        params = params if params is not None else resolve_style(style)[2]
-        if resolve_style(params)[0] != style:
+        params = style_of(params if params is not None else style)
+        if params.style != style:
             raise ValueError(f"params: {type(params).__name__} does not belong to style {style!r}")
     if style == "rgb" and rgb_fn is None:
         raise ValueError("style: 'rgb' needs the field's own forward model (rgb_fn)")
@@ -250,7 +244,7 @@ def render_views(aov_fn, cameras, style: str, out_dir, light=None, background=(1
     lines = (lines if lines is not None else LinesConfig()).validate()
     if lines.active and style not in tuple(SHADED_STYLES) + ("lines",):
         raise ValueError(f"edges/creases: lines are drawn on the shaded styles and 'lines', not {style!r}")
-    names = needed_aovs(style, light, has_roughness) if style != "lines" else ()
+    names = needed_aovs(params if style in SHADED_STYLES else style, light, has_roughness) if style != "lines" else ()
     names = tuple(dict.fromkeys(names + lines.aovs()))
     written = []
     for i, cam in enumerate(progress(cameras, desc=f"render {style}", unit="view")):
@@ -308,7 +302,8 @@ def dataset_orbit(dataset, n: int, res: int | None = None) -> list | None:
         raise ValueError(f"views: orbit:N needs N >= 1, got {n}")
     p = Path(dataset) / "meta.json"
     try:
-        settings = json.loads(p.read_text()).get("settings")
+        meta = json.loads(p.read_text())
+        settings, bbox = (meta.get("settings"), meta.get("bbox")) if isinstance(meta, dict) else (None, None)
     except FileNotFoundError:
         return None
     except (OSError, ValueError) as e:
@@ -321,7 +316,7 @@ def dataset_orbit(dataset, n: int, res: int | None = None) -> list | None:
         cfg.test_views = int(n)
         if res is not None:
             cfg.res = int(res)
-        return cfg.validate().cameras("test")
+        return cfg.validate().cameras("test", bbox=bbox)
     except (TypeError, ValueError) as e:
         raise ValueError(f"{p}: settings: {e}") from None
 
@@ -330,7 +325,7 @@ def dataset_views(dataset, res: int | None) -> list:
     """The test cameras of a dataset folder (optionally at another width ``res``)."""
     from .data.dataset import load_dataset
 
-    cams = load_dataset(dataset, "test", gt=False).cameras
+    cams = load_dataset(dataset, "test", gt=False, require_masks=False).cameras  # only the cameras
     return [c.with_resolution(res) if res else c for c in cams]
 
 
@@ -360,8 +355,9 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
         256 for orbits around the box.
     background : (3,) float or str
         Linear RGB behind the object.
-    params : dict, optional
-        Style parameter overrides (see :func:`style_params`).
+    params : parameter dataclass or dict, optional
+        The shading style's parameters: the object :func:`style_params`
+        made, or a dict of overrides for it.
     dataset : path, optional
         Dataset folder for ``views='test'``.
     spp : int
@@ -385,9 +381,14 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
     kind, n = parse_views(views)
     light = parse_light(light)
     bg = parse_background(background)
-    sp = style_params(style, params) if style in SHADED_STYLES else None
     if params and style not in SHADED_STYLES:
         raise ValueError(f"param: style {style!r} takes no parameters")
+    if isinstance(params, StyleParams):
+        sp = params
+        if sp.style != style:
+            raise ValueError(f"params: {type(sp).__name__} does not belong to style {style!r}")
+    else:
+        sp = style_params(style, params) if style in SHADED_STYLES else None
     if video is not None:
         video = check_video_path(video)
         fps = DEFAULT_FPS if fps is None else float(fps)
@@ -411,13 +412,13 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
 
     rgb_fn = None
     if style == "rgb":
-        from .field.fit import model_from_field, render_rgb
+        from .field.shading_model import ShadingModel, render_rgb
 
         if "fit_config" not in (field.meta or {}):
             raise ValueError(f"style: 'rgb' needs a field written by npr-mi fit (its appearance model); "
                              f"{fit_path} has none")
 
-        model = model_from_field(field)
+        model = ShadingModel.from_field(field)
         bg_model = np.asarray(model.background, np.float32)
 
         def rgb_fn(cam):
@@ -425,7 +426,8 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
             return rgb + (1.0 - alpha[..., None]) * (np.asarray(bg, np.float32) - bg_model), alpha
 
     cfg = RenderConfig(style=style, light=light.spec(), views=views, res=res, background=bg,
-                       params=dict(params or {}), spp=spp, lines=lines.to_dict() if lines is not None else {},
+                       params=sp.to_dict() if sp is not None else {}, spp=spp,
+                       lines=lines.to_dict() if lines is not None else {},
                        video=str(video) if video is not None else None, fps=fps)
     files = render_views(aov_fn, cams, style, out_dir, light=light, background=bg, params=sp, lines=lines,
                          field=field, rgb_fn=rgb_fn, has_roughness=has_rough, config=cfg)

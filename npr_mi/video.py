@@ -29,6 +29,8 @@ from .utils import atomic_path
 VIDEO_FORMATS = (".mp4", ".gif")
 #: Frames per second of ``npr-mi render --video``.
 DEFAULT_FPS = 12.0
+#: The frame rates :func:`write_video` accepts (a GIF stores a frame's duration in 1/100 s, 16 bits).
+MIN_FPS, MAX_FPS = 0.1, 240.0
 
 
 def check_video_path(path) -> Path:
@@ -63,9 +65,9 @@ def _frame_uint8(frame, i: int) -> np.ndarray:
         if x.dtype == np.uint8:
             pass
         elif np.issubdtype(x.dtype, np.floating):
-            from .shading.srgb import encode_srgb
+            from .images import to_uint8
 
-            x = np.round(np.asarray(encode_srgb(x)) * 255.0).astype(np.uint8)
+            x = to_uint8(x)
         else:
             raise ValueError(f"frames[{i}]: expected uint8 or float values, got {x.dtype}")
     if x.ndim == 2:
@@ -95,7 +97,7 @@ def write_video(path, frames, fps: float = DEFAULT_FPS, loop: bool = True) -> Pa
         (H, W[, C]) arrays — uint8 as they are, float as linear RGB in [0, 1]
         (sRGB-encoded) — or image files (PNG...).  At least one; all of one size.
     fps : float
-        Frames per second (> 0).
+        Frames per second, in [:data:`MIN_FPS`, :data:`MAX_FPS`].
     loop : bool
         GIF only: loop forever (else play once).
 
@@ -108,16 +110,16 @@ def write_video(path, frames, fps: float = DEFAULT_FPS, loop: bool = True) -> Pa
     ------
     ValueError
         An unsupported extension, no frames, frames of different sizes or an
-        unreadable frame file, a non-positive ``fps``; the message names the
-        argument.  Nothing is left at ``path`` on error.
+        unreadable frame file, an ``fps`` outside [:data:`MIN_FPS`,
+        :data:`MAX_FPS`]; the message names the argument.  Nothing is left at ``path`` on error.
     """
     p = check_video_path(path)
     try:
         fps = float(fps)
     except (TypeError, ValueError):
         raise ValueError(f"fps: expected a number, got {fps!r}") from None
-    if not (math.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps: must be a finite number > 0, got {fps}")
+    if not (math.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise ValueError(f"fps: expected a number in [{MIN_FPS:g}, {MAX_FPS:g}] frames per second, got {fps:g}")
     frames = list(frames)
     if not frames:
         raise ValueError("frames: no frames to write")

@@ -2,13 +2,16 @@ r"""Fitting integrator: emission–absorption ray marching of a shaded field, di
 
 Parameters: the ``pluginparameters`` table of the class docstring.
 
-Along a ray :math:`x(t) = o + t\,\omega` inside the box, samples :math:`t_i = t_0 + (i + \xi)\,\delta`
-(one jitter ξ per ray) give :math:`\alpha_i = 1 - e^{-\sigma_i \delta}`,
+Along a ray :math:`x(t) = o + t\,\omega` inside the box, the quadrature of
+:mod:`npr_mi.field.quadrature` (the one the AOV march uses): equal segments
+:math:`\delta \le` ``step`` tiling the chord, samples :math:`t_i = t_0 + (i + \xi)\,\delta`
+(one jitter ξ per ray), :math:`\alpha_i = 1 - e^{-\sigma_i \delta}`,
 :math:`T_i = \prod_{j<i} (1 - \alpha_j)` and
 
 .. math:: L = \sum_i T_i \alpha_i c_i + T_N L_{bg}, \qquad A = \sum_i T_i \alpha_i ,
 
-with :math:`(\sigma_i, c_i)` from :class:`npr_mi.field.shading_model.ShadingModel`.
+with :math:`(\sigma_i, c_i)` from :class:`npr_mi.field.shading_model.ShadingModel` (the
+field's own σ query and its shading state).
 
 Radiative backpropagation (Nimier-David et al. 2020): the primal pass returns
 :math:`L` and :math:`A`; the adjoint pass re-marches the same samples carrying the
@@ -27,6 +30,10 @@ import drjit as dr
 import mitsuba as mi
 
 from mitsuba.ad.integrators.common import RBIntegrator
+
+from npr_mi.field.grid import ray_box
+from npr_mi.field.quadrature import T_MIN, absorb, sample_distance, sample_offset, segments
+from npr_mi.fit.losses import normal_consistency
 
 
 class FieldFitIntegrator(RBIntegrator):
@@ -48,11 +55,11 @@ class FieldFitIntegrator(RBIntegrator):
 
      * - step_scale
        - |float|
-       - Marching step in voxels of the σ grid. (Default: 0.75)
+       - Longest marching segment in voxels of the σ grid. (Default: 0.75)
 
      * - transmittance_eps
        - |float|
-       - Rays stop once the transmittance T drops below this. (Default: 1e-3)
+       - Rays stop once the transmittance T drops below this. (Default: 1e-3, the AOV march's)
 
      * - normal_weight
        - |float|
@@ -63,7 +70,7 @@ class FieldFitIntegrator(RBIntegrator):
     def __init__(self, props=mi.Properties()):
         super().__init__(props)
         self.step_scale = float(props.get("step_scale", 0.75))
-        self.transmittance_eps = float(props.get("transmittance_eps", 1e-3))
+        self.transmittance_eps = float(props.get("transmittance_eps", T_MIN))
         self.normal_weight = float(props.get("normal_weight", 0.0))
         if self.step_scale <= 0:
             raise ValueError(f"step_scale: must be > 0, got {self.step_scale}")
@@ -71,12 +78,12 @@ class FieldFitIntegrator(RBIntegrator):
         path = props.get("field", "")
         if path:
             from npr_mi.field.io import load_field
-            from npr_mi.field.fit import model_from_field
+            from npr_mi.field.shading_model import ShadingModel
 
-            self.model = model_from_field(load_field(path))
+            self.model = ShadingModel.from_field(load_field(path))
 
     def step_size(self) -> float:
-        """World-space marching step of the attached model."""
+        """Longest world-space marching segment of the attached model."""
         return float(self.step_scale * min(self.model.voxel_size))
 
     @dr.syntax
@@ -103,54 +110,50 @@ class FieldFitIntegrator(RBIntegrator):
             raise RuntimeError("field_fit: no field attached (set the 'field' property or .model)")
         model = self.model
         primal = mode == dr.ADMode.Primal
-        bbox = mi.ScalarBoundingBox3f(model.bbox_min.tolist(), model.bbox_max.tolist())
-        hit, t0, t1 = bbox.ray_intersect(mi.Ray3f(o, d))
-        t0 = dr.fmax(t0, 0.0)
-        active = mi.Bool(active) & hit & (t1 > t0)
-        step = self.step_size()
+        t0, t1, hit = ray_box(model.bbox_min, model.bbox_max, o, d)
+        n, delta = segments(t0, t1, hit, dr.opaque(mi.Float, self.step_size()))
+        active = mi.Bool(active) & hit & (n > 0)
+        off = sample_offset(jitter)
         wo = -d
         bg = mi.Color3f(model.background)
         eps = self.transmittance_eps
 
-        t = t0 + jitter * step
+        k = mi.Float(0.0)
         T = mi.Float(1.0)
         L = mi.Color3f(0.0)
         A = mi.Float(0.0)
         Lrest = mi.Color3f(0.0 if primal else L_total)
         Arest = mi.Float(0.0 if primal else A_total)
-        use_normal = (not primal) and δN is not None and model.kind == "shaded"
-        active &= t < t1
+        use_normal = (not primal) and δN is not None
         while dr.hint(active, label="field_fit"):
-            p = o + d * t
+            p = dr.fma(d, sample_distance(t0, k, off, delta), o)
             if dr.hint(primal, mode="scalar"):
                 sigma, c, _ = model.sample(p, wo, active)
-                tr = dr.exp(-sigma * step)
-                w = T * (1.0 - tr)
+                w, tr = absorb(T, sigma, delta)
                 L += w * c
                 A += w
             else:
                 with dr.resume_grad():
-                    sigma, c, n = model.sample(p, wo, active)
-                    tr = dr.exp(-sigma * step)
-                    w_ad = T * (1.0 - tr)
+                    sigma, c, nrm = model.sample(p, wo, active)
+                    w_ad, tr = absorb(T, sigma, delta)
                     w = dr.detach(w_ad)
                     Lc = w * dr.detach(c)
                     Lrest_after = Lrest - Lc
                     Arest_after = Arest - w
-                    term_L = w_ad * c - (step * sigma) * Lrest_after
-                    term_A = w_ad - (step * sigma) * Arest_after
+                    term_L = w_ad * c - (delta * sigma) * Lrest_after
+                    term_A = w_ad - (delta * sigma) * Arest_after
                     obj = dr.dot(δL, term_L) + δA * term_A
                     if dr.hint(use_normal, mode="scalar"):
-                        cosb = dr.fmax(dr.dot(n, d), 0.0)
-                        obj += δN * w * cosb * cosb
+                        obj += δN * normal_consistency(w, nrm, d)
                     dr.backward_from(dr.select(active, obj, 0.0))
                 Lrest = Lrest_after
                 Arest = Arest_after
                 L += Lc
                 A += w
+                tr = dr.detach(tr)
             T *= tr
-            t += step
-            active &= (t < t1) & (T > eps)
+            k += 1.0
+            active &= (k < n) & (T > eps)
         return L + T * bg, A
 
     def sample(self, mode, scene, sampler, ray, δL=None, state_in=None, active=True, **kwargs):

@@ -8,6 +8,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from npr_mi.jit import upload
 from npr_mi.shading.formulas import BlinnPhongParams, GoochParams, as_jit, blinn_phong
 from npr_mi.shading.lights import HEADLIGHT, light_from_props, light_from_scene
 
@@ -170,7 +171,7 @@ class NPRIntegrator(mi.SamplingIntegrator):
         if channels >= 4:
             alpha = np.asarray(aovs["opacity"], np.float32)[..., None]
             rgb = np.concatenate([rgb, alpha] + [np.ones_like(alpha)] * (channels - 4), axis=-1)
-        return mi.TensorXf(np.ascontiguousarray(rgb, dtype=np.float32))
+        return upload(rgb, mi.TensorXf)
 
     def to_string(self):
         light = self.light.spec() if self.light is not None else "scene"

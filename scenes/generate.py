@@ -8,7 +8,17 @@ Writes, next to this file:
   Mitsuba's analytic sphere so that ground-truth mesh lines see its edges);
 * ``sky.exr`` — a 128 x 64 latitude-longitude environment map in Mitsuba's ``envmap``
   convention (+y up): a blue-to-white sky gradient, a dim brown ground and a broad warm sun
-  lobe, used by ``bunny.xml``.
+  lobe, used by ``bunny.xml``;
+* ``cow.ply``, ``teapot.ply``, ``rocker-arm.ply`` — the meshes ``cow.obj``, ``teapot.obj`` and
+  ``rocker-arm.obj`` (no UVs) normalised so their bounding box fits [-1, 1]³, centred, with
+  per-vertex colours of a 3-D checker in that normalised object space (:func:`checker_colors`:
+  cubes of :data:`CHECKER_CELL`, the four hues of :data:`CHECKER_PALETTE`, neighbours always
+  differ), stored as float ``red green blue`` vertex properties that Mitsuba's PLY loader
+  exposes as the mesh attribute ``vertex_color``; used by ``cow.xml``, ``teapot.xml`` and
+  ``rocker-arm.xml`` through a ``mesh_attribute`` texture;
+* ``placed/<scene>_<placement>.xml`` — every scene of :data:`PLACED_SCENES` moved to the
+  placements of :data:`PLACEMENTS` (:func:`placed_xml`): its bounding box at half-size 0.5 or
+  1.5, or at half-size 1 centred on (0.3, -0.2, 0.25); light positions move with the shapes.
 
 Run ``python scenes/generate.py``; the output is deterministic.
 """
@@ -82,10 +92,173 @@ def sky_envmap(width: int = 128, height: int = 64) -> np.ndarray:
     return env.astype(np.float32)
 
 
+# ---------------------------------------------------------------- coloured meshes ---
+#: The shipped meshes without UVs that get a vertex-colour checker (``<name>.obj`` -> ``<name>.ply``).
+COLOURED_MESHES = ("cow", "teapot", "rocker-arm")
+#: Edge of the checker cubes in the normalised object space ([-1, 1]³): about 26 voxels of a
+#: 128³ grid over the box, so a fitted albedo grid can resolve the pattern.
+CHECKER_CELL = 0.45
+#: Offset of the checker lattice, so that cell faces do not fall on symmetry planes of the meshes.
+CHECKER_PHASE = (0.13, 0.07, 0.21)
+#: The four linear-RGB reflectances of the checker: terracotta, moss green, slate blue, cream.
+CHECKER_PALETTE = np.array([[0.70, 0.28, 0.14], [0.30, 0.55, 0.20], [0.20, 0.32, 0.70], [0.85, 0.78, 0.55]])
+
+
+def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) float64 and triangles (F, 3) int64 of a Wavefront OBJ (polygons fan-split)."""
+    verts, faces = [], []
+    for line in Path(path).read_text().splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        if parts[0] == "v":
+            verts.append([float(x) for x in parts[1:4]])
+        elif parts[0] == "f":
+            idx = [int(t.split("/")[0]) for t in parts[1:]]
+            idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+            faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+    return np.asarray(verts, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+
+
+def normalise(verts: np.ndarray) -> np.ndarray:
+    """``verts`` moved and scaled uniformly so that their bounding box is centred and fits [-1, 1]³."""
+    lo, hi = verts.min(0), verts.max(0)
+    return (verts - (lo + hi) / 2) / (np.max(hi - lo) / 2)
+
+
+def checker_index(points: np.ndarray, cell: float = CHECKER_CELL, phase=CHECKER_PHASE) -> np.ndarray:
+    """Palette index (0..3) of the 3-D checker at ``points`` (N, 3).
+
+    Cell ``(i, j, k) = floor((p - phase) / cell)`` gets ``(i + 2 j + 3 k) mod 4``: a step along
+    any axis changes the index, so neighbouring cells always differ.
+    """
+    ijk = np.floor((np.asarray(points, np.float64) - np.asarray(phase)) / cell).astype(np.int64)
+    return (ijk[:, 0] + 2 * ijk[:, 1] + 3 * ijk[:, 2]) % 4
+
+
+def checker_colors(points: np.ndarray) -> np.ndarray:
+    """(N, 3) linear RGB of the 3-D checker (:data:`CHECKER_PALETTE`) at ``points``."""
+    return CHECKER_PALETTE[checker_index(points)]
+
+
+def write_ply(path: Path, verts: np.ndarray, faces: np.ndarray, colors: np.ndarray, comment: str) -> None:
+    """Binary little-endian PLY with float positions and float ``red green blue`` vertex colours."""
+    header = ("ply\nformat binary_little_endian 1.0\n" + f"comment {comment}\n"
+              f"element vertex {len(verts)}\n"
+              + "".join(f"property float {n}\n" for n in ("x", "y", "z", "red", "green", "blue"))
+              + f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
+    vd = np.zeros(len(verts), dtype=[("p", "<f4", 3), ("c", "<f4", 3)])
+    vd["p"], vd["c"] = verts, colors
+    fd = np.zeros(len(faces), dtype=[("n", "u1"), ("i", "<i4", 3)])
+    fd["n"], fd["i"] = 3, faces
+    path.write_bytes(header.encode("ascii") + vd.tobytes() + fd.tobytes())
+
+
+# ---------------------------------------------------------------- placements ---
+#: The scenes written at every placement (``<scene>.xml`` next to this file).
+PLACED_SCENES = ("spot", "fandisk", "primitives", "bunny", "cow", "teapot", "rocker-arm")
+#: Placement name -> (half-size of the bounding box's largest extent, centre of the box).
+PLACEMENTS = {
+    "half0.5": (0.5, (0.0, 0.0, 0.0)),
+    "half1.5": (1.5, (0.0, 0.0, 0.0)),
+    "offset": (1.0, (0.3, -0.2, 0.25)),
+}
+#: Emitters that carry no position (left as they are by a placement).
+_DIRECTIONAL_EMITTERS = ("directional", "constant", "envmap")
+
+
+def _vec(x) -> str:
+    return ", ".join(f"{float(v):.6g}" for v in x)
+
+
+def placed_xml(scene_xml, half_size: float, centre, bbox) -> str:
+    """The text of scene ``scene_xml`` moved so that its bounding box has ``half_size`` and ``centre``.
+
+    Every top-level shape gets, after its own ``to_world``, the map
+    ``p -> centre + k (p - m)`` with ``m`` the centre of ``bbox`` (the scene's bounding box,
+    ``(min xyz, max xyz)``) and ``k = half_size / h`` (``h`` half its largest extent).  Point
+    lights move the same way and their intensity scales by ``k²`` (the same irradiance on
+    the object); the preview camera's ``lookat`` moves too.  Directional, constant and
+    environment lights stay as they are.  Relative file names are rewritten for the
+    ``placed/`` folder.
+
+    Raises
+    ------
+    ValueError
+        ``half_size`` is not > 0, or the scene has an emitter with a position other than a
+        point light.
+    """
+    import os
+    import xml.etree.ElementTree as ET
+
+    scene_xml = Path(scene_xml)
+    if not half_size > 0:
+        raise ValueError(f"half_size: must be > 0, got {half_size}")
+    lo, hi = (np.asarray(b, np.float64) for b in bbox)
+    m = (lo + hi) / 2
+    k = float(half_size) / (np.max(hi - lo) / 2)
+    c = np.asarray(centre, np.float64)
+    move = lambda p: c + k * (np.asarray(p, np.float64) - m)  # noqa: E731
+    tree = ET.parse(scene_xml, parser=ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+    root = tree.getroot()
+    out_dir = scene_xml.parent / "placed"
+    for el in root.iter("string"):
+        if el.get("name") == "filename" and not Path(el.get("value")).is_absolute():
+            el.set("value", os.path.relpath(scene_xml.parent / el.get("value"), out_dir).replace(os.sep, "/"))
+    for shape in root.findall("shape"):
+        tf = next((t for t in shape.findall("transform") if t.get("name") == "to_world"), None)
+        if tf is None:
+            tf = ET.SubElement(shape, "transform", name="to_world")
+        ET.SubElement(tf, "translate", value=_vec(-m))
+        ET.SubElement(tf, "scale", value=f"{k:.8g}")
+        ET.SubElement(tf, "translate", value=_vec(c))
+    for em in root.findall("emitter"):
+        kind = em.get("type")
+        if kind in _DIRECTIONAL_EMITTERS:
+            continue
+        if kind != "point":
+            raise ValueError(f"{scene_xml}: cannot move a {kind!r} emitter")
+        for pt in em.findall("point"):
+            if pt.get("name") == "position":
+                p = ([float(v) for v in pt.get("value").split(",")] if pt.get("value") is not None
+                     else [float(pt.get(a, 0)) for a in "xyz"])
+                for a in ("x", "y", "z", "value"):
+                    pt.attrib.pop(a, None)
+                pt.set("value", _vec(move(p)))
+        for it in em:
+            if it.get("name") == "intensity" and it.tag in ("rgb", "float"):
+                vals = [float(v) * k * k for v in it.get("value").split(",")]
+                it.set("value", _vec(vals))
+    for look in root.iter("lookat"):
+        for a in ("origin", "target"):
+            look.set(a, _vec(move([float(v) for v in look.get(a).split(",")])))
+    root.insert(0, ET.Comment(f" Made by scenes/generate.py from ../{scene_xml.name}: its bounding box moved to "
+                              f"half-size {half_size:g}, centre ({_vec(c)}). "))
+    ET.indent(tree, space="    ")
+    return ET.tostring(root, encoding="unicode") + "\n"
+
+
+def write_placements(names=PLACED_SCENES) -> list[Path]:
+    """Write ``placed/<scene>_<placement>.xml`` for every scene of ``names`` (Mitsuba finds their boxes)."""
+    import mitsuba as mi
+
+    (HERE / "placed").mkdir(exist_ok=True)
+    written = []
+    for name in names:
+        src = HERE / f"{name}.xml"
+        bb = mi.load_file(str(src), spp="1", res="8").bbox()
+        for placement, (half, centre) in PLACEMENTS.items():
+            out = HERE / "placed" / f"{name}_{placement}.xml"
+            out.write_text(placed_xml(src, half, centre, (bb.min, bb.max)))
+            written.append(out)
+    return written
+
+
 def main() -> None:
     import sys
 
     sys.path.insert(0, str(HERE.parent))
+    import npr_mi  # noqa: F401  (selects the Mitsuba variant)
     from npr_mi.data.exr import write_exr
 
     v, f = torus_mesh()
@@ -93,7 +266,14 @@ def main() -> None:
     v, f = sphere_mesh()
     write_obj(HERE / "sphere.obj", v, f, "unit UV sphere (scenes/generate.py)")
     write_exr(HERE / "sky.exr", {"": sky_envmap()})
-    print("wrote torus.obj, sphere.obj, sky.exr")
+    for name in COLOURED_MESHES:
+        v, f = read_obj(HERE / f"{name}.obj")
+        v = normalise(v)
+        write_ply(HERE / f"{name}.ply", v, f, checker_colors(v),
+                  f"{name}.obj normalised to [-1, 1]^3 with a 3-D checker in vertex colours (scenes/generate.py)")
+    placed = write_placements()
+    print(f"wrote torus.obj, sphere.obj, sky.exr, {', '.join(n + '.ply' for n in COLOURED_MESHES)} "
+          f"and {len(placed)} scenes in placed/")
 
 
 if __name__ == "__main__":

@@ -96,3 +96,55 @@ def test_sensor_has_fov_and_resolution():
     assert tuple(s.film().size()) == (40, 20)
     p = mi.traverse(s)
     assert abs(float(dr.ravel(p["x_fov"])[0]) - 60.0) < 1e-3
+
+
+# ------------------------------------------------ general pinhole intrinsics ---
+def _general():
+    return Camera.from_intrinsics(look_at([0.4, 1.0, 3.0], [0.1, 0.0, 0.2]), 48, 36, fx=52.0, fy=45.0,
+                                  cx=20.5, cy=21.0)
+
+
+def test_general_intrinsics_rays_project_and_K():
+    cam = _general()
+    np.testing.assert_allclose(cam.K, [[52.0, 0, 20.5], [0, 45.0, 21.0], [0, 0, 1]])
+    assert cam.focal == pytest.approx(52.0) and not cam.centred
+    assert Camera(np.eye(4), 8, 6, 0.9).centred
+    # a point on the principal ray projects to the principal point
+    p = cam.origin + 2.0 * cam.forward
+    px, d = cam.project(p[None])
+    np.testing.assert_allclose(px[0], [20.5, 21.0], atol=1e-9)
+    assert d[0] == pytest.approx(2.0)
+    # OpenCV reference: u = fx x / z + cx, v = fy y / z + cy in the camera frame (y down, z forward)
+    X = np.array([0.7, -0.3, 0.4])
+    pc = (cam.c2w[:3, :3] @ np.diag([1.0, -1.0, -1.0])).T @ (X - cam.origin)
+    np.testing.assert_allclose(cam.project(X[None])[0][0],
+                               [52.0 * pc[0] / pc[2] + 20.5, 45.0 * pc[1] / pc[2] + 21.0], atol=1e-9)
+    o, dirs = cam.rays()
+    px, _ = cam.project((o + 1.7 * dirs).reshape(-1, 3))
+    ys, xs = np.meshgrid(np.arange(36) + 0.5, np.arange(48) + 0.5, indexing="ij")
+    np.testing.assert_allclose(px, np.stack([xs.ravel(), ys.ravel()], -1), atol=1e-9)
+
+
+def test_with_resolution_scales_the_intrinsics():
+    half = _general().with_resolution(24)
+    assert (half.width, half.height) == (24, 18)
+    np.testing.assert_allclose(half.K, [[26.0, 0, 10.25], [0, 22.5, 10.5], [0, 0, 1]])
+
+
+@pytest.mark.parametrize("kw,arg", [({"fy": 0.0}, "fy"), ({"fy": np.nan}, "fy"), ({"cx": np.inf}, "cx"),
+                                    ({"cy": np.nan}, "cy")])
+def test_bad_intrinsics_name_the_argument(kw, arg):
+    with pytest.raises(ValueError, match=arg):
+        Camera(np.eye(4), 8, 8, 0.8, **kw)
+    with pytest.raises(ValueError, match="fx"):
+        Camera.from_intrinsics(np.eye(4), 8, 8, fx=-1.0)
+
+
+def test_offcentre_sensor_matches_pixel_directions():
+    cam = Camera.from_intrinsics(look_at([0.4, 1.0, 3.0]), 48, 36, fx=50.0, cx=30.0, cy=12.5)
+    sensor = cam.sensor()
+    for x, y in [(0.5, 0.5), (30.0, 12.5), (47.25, 35.75), (10.0, 30.0)]:
+        ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(x / 48, y / 36), mi.Point2f(0.5, 0.5))
+        np.testing.assert_allclose(np.array(ray.d).ravel(), cam.pixel_directions(np.array([x, y])), atol=1e-5)
+    with pytest.raises(ValueError, match="square pixels"):
+        _general().sensor_dict()

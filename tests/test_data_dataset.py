@@ -20,6 +20,7 @@ def prim(tmp_path_factory):
 
 
 def test_layout_and_json_follow_nerf_synthetic(prim):
+    meta = json.loads((prim / "meta.json").read_text())
     for split, n in (("train", 3), ("test", 2)):
         tf = json.loads((prim / f"transforms_{split}.json").read_text())
         assert tf["camera_angle_x"] == pytest.approx(np.radians(45))
@@ -30,11 +31,11 @@ def test_layout_and_json_follow_nerf_synthetic(prim):
             assert img.shape == (32, 32, 4) and img.dtype == np.uint8
             assert set(read_exr(prim / fr["gt"])) >= {"albedo", "depth", "normal", "roughness", "mask"}
             assert set(fr["lines"]) == {"silhouette", "crease", "border"}
-        cams = SMALL.cameras(split)
-        np.testing.assert_allclose([fr["transform_matrix"] for fr in tf["frames"]], [c.c2w for c in cams])
+        cams = SMALL.cameras(split, bbox=meta["bbox"])      # framed around the scene's box
+        np.testing.assert_allclose([fr["transform_matrix"] for fr in tf["frames"]], [c.c2w for c in cams],
+                                   atol=1e-6)
     lights = json.loads((prim / "lights.json").read_text())
     assert {l["type"] for l in lights} == {"point", "constant"}
-    meta = json.loads((prim / "meta.json").read_text())
     assert meta["scene"] == "primitives" and meta["all_diffuse"] is False
     assert meta["settings"]["seed"] == 7 and meta["splits"] == {"train": 3, "test": 2}
     assert not [p for p in prim.parent.iterdir() if p.name.startswith(".")]  # no temp left
@@ -203,9 +204,17 @@ def test_existing_output_is_kept_unless_overwrite(tmp_path):
     with pytest.raises(ValueError, match="out: exists and is not empty"):
         make_dataset(SCENES / "primitives.xml", out, cfg)
     assert (out / "keep.txt").read_text() == "mine"
-    make_dataset(SCENES / "primitives.xml", out, cfg, overwrite=True, lines=False)
-    assert not (out / "keep.txt").exists() and (out / "transforms_test.json").is_file()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    # --overwrite replaces only a folder npr-mi wrote, never unrelated files
+    with pytest.raises(ValueError, match="--overwrite replaces only a dataset folder written by npr-mi"):
+        make_dataset(SCENES / "primitives.xml", out, cfg, overwrite=True, lines=False)
+    assert (out / "keep.txt").read_text() == "mine"
+    ds = tmp_path / "ds"
+    make_dataset(SCENES / "primitives.xml", ds, cfg, lines=False)
+    first = (ds / "transforms_test.json").read_text()
+    make_dataset(SCENES / "primitives.xml", ds, DatasetConfig(views=1, test_views=2, res=32, spp=4),
+                 overwrite=True, lines=False)
+    assert (ds / "transforms_test.json").read_text() != first
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "out"]
 
 
 @pytest.mark.parametrize("field,value", [("views", 0), ("test_views", 0), ("res", 4), ("spp", 0), ("seed", -1)])

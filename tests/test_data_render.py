@@ -112,6 +112,11 @@ def test_load_scene_errors_name_the_file(tmp_path):
     empty.write_text('<scene version="3.0.0"><emitter type="constant"/></scene>')
     with pytest.raises(ValueError, match="empty.xml: the scene has no shape"):
         load_scene(empty)
+    dark = tmp_path / "dark.xml"
+    dark.write_text('<scene version="3.0.0"><shape type="sphere"/></scene>')
+    with pytest.raises(ValueError, match="dark.xml: the scene has no emitter") as e:
+        load_scene(dark)
+    assert "\n" not in str(e.value)
 
 
 @pytest.mark.parametrize("name", ["spot", "fandisk", "primitives", "bunny"])

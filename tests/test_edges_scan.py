@@ -283,3 +283,14 @@ def test_bad_arguments(sphere_field, cam):
         scan(sphere_field, cam, n_slices=0)
     with pytest.raises(ValueError, match="camera_or_sensor"):
         scan(sphere_field, "front")
+
+
+def test_keywords_left_out_take_the_scan_config_defaults(sphere_field, cam):
+    small = cam.with_resolution(16, 16)
+    r = scan(sphere_field, small)
+    assert r.config == ScanConfig().to_dict()  # the defaults are ScanConfig's, written once
+    r2 = scan(sphere_field, small, A_min=0.3, step=0.05)
+    assert r2.config == ScanConfig(A_min=0.3, step=0.05).to_dict()
+    cfg = ScanConfig(mode="sigma", sigma_min=100.0)
+    np.testing.assert_array_equal(scan(sphere_field, small, config=cfg).silhouette,
+                                  scan(sphere_field, small, mode="sigma", sigma_min=100).silhouette)

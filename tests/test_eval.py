@@ -7,8 +7,9 @@ import pytest
 from npr_mi.cli import main
 from npr_mi.data import DatasetConfig
 from npr_mi.eval import evaluate
-from npr_mi.field.config import preset
-from npr_mi.field.fit import checkpoint_path, fit, fit_data
+from npr_mi.fit import fit, fit_data
+from npr_mi.fit.checkpoint import checkpoint_path
+from npr_mi.fit.config import preset
 from npr_mi.field.io import load_field
 
 from helpers import sphere_dataset
@@ -44,10 +45,12 @@ def test_evaluate_reports_accurate_geometry(tiny):
     rep = evaluate(out, ds)
     assert REPORT_KEYS <= set(rep)
     assert rep["views"] == 2 and rep["resolution"] == [32, 32]
-    assert rep["mask_iou"] > 0.9
-    assert rep["normal_mae_deg"] < 20.0
+    # just above the measured values (IoU 0.976, 15.25°, 0.0286, 27.26 dB, albedo 24.5 dB; 2-thread
+    # runs differ in the third digit)
+    assert rep["mask_iou"] > 0.965
+    assert rep["normal_mae_deg"] < 17.0
     assert rep["depth_rel_err"] < 0.03
-    assert rep["psnr"] > 24.0 and rep["albedo_psnr"] > 20.0
+    assert rep["psnr"] > 26.5 and rep["albedo_psnr"] > 23.5
     assert rep["fit_seconds"] > 0 and rep["render_ms_per_frame"] > 0
     json.dumps(rep)  # serialisable as it is
 
@@ -56,7 +59,10 @@ def test_eval_verb_writes_json(tiny, tmp_path, capsys):
     ds, out, _ = tiny
     rep = tmp_path / "r" / "report.json"
     assert main(["--quiet", "eval", str(out), str(ds), "--json", str(rep), "--max-views", "1"]) == 0
-    d = json.loads(rep.read_text())
+    def strict(name):
+        raise AssertionError(f"{rep} holds the non-JSON constant {name}")
+
+    d = json.loads(rep.read_text(), parse_constant=strict)
     assert REPORT_KEYS <= set(d) and d["views"] == 1
     assert "mask_iou" in capsys.readouterr().out
 
@@ -81,7 +87,7 @@ def test_resume_with_mismatched_checkpoint_is_an_error(tiny, tmp_path):
     ds, _, _ = tiny
     cfg = preset("fast", resolutions=(8, 16), iterations=(2, 2), batch_rays=256)
     out = tmp_path / "f.npz"
-    from npr_mi.field.fit import fit_field
+    from npr_mi.fit import fit_field
 
     fit_field(fit_data(ds), cfg, seed=0, checkpoint=checkpoint_path(out), stop_after_stage=0)
     with pytest.raises(ValueError, match="another config"):
@@ -95,14 +101,14 @@ def test_field_fit_plugin_renders_a_fit_file_with_mi_render(tiny):
     import mitsuba as mi
 
     from npr_mi.data import load_dataset
-    from npr_mi.field.fit import model_from_field, render_rgb
+    from npr_mi.field.shading_model import ShadingModel, render_rgb
 
     ds, out, _ = tiny
     cam = load_dataset(ds, "test").cameras[0]
     scene = mi.load_dict({"type": "scene", "integrator": {"type": "field_fit", "field": str(out)},
                           "sensor": cam.sensor_dict(spp=4, pixel_format="rgb")})
     img = np.array(mi.render(scene), np.float32)
-    ref, alpha = render_rgb(model_from_field(load_field(out)), cam)
+    ref, alpha = render_rgb(ShadingModel.from_field(load_field(out)), cam)
     assert img.shape == ref.shape and np.all(np.isfinite(img))
     assert np.abs(img - ref).mean() < 0.02  # jittered samples vs midpoints: same picture
     np.testing.assert_allclose(img[[0, 0, -1, -1], [0, -1, 0, -1]], 1.0, atol=1e-6)  # white background

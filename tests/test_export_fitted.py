@@ -5,9 +5,9 @@ import trimesh
 
 from npr_mi.cli import main
 from npr_mi.data import DatasetConfig
-from npr_mi.field.config import preset
-from npr_mi.field.export import auto_level, export_mesh, field_mesh, is_fitted
-from npr_mi.field.fit import fit
+from npr_mi.fit.config import preset
+from npr_mi.field.export import export_mesh, field_mesh, is_fitted
+from npr_mi.fit import fit
 from npr_mi.field.io import load_field
 
 from helpers import chamfer_to_sphere, sphere_dataset
@@ -32,7 +32,12 @@ def _sphere_volume(r):
     return 4.0 / 3.0 * np.pi * r ** 3
 
 
-def test_fitted_sphere_mesh_is_within_one_percent_of_the_radius(fitted, tmp_path):
+#: Largest and mean distance of the exported vertices from the true sphere, in voxels of the final
+#: grid (measured: 1.39 and 0.20).
+VERTEX_MAX_VOX, VERTEX_MEAN_VOX = 1.6, 0.25
+
+
+def test_fitted_sphere_mesh_lies_on_the_true_sphere(fitted, tmp_path):
     field = load_field(fitted)
     assert is_fitted(field)
     info = export_mesh(field, tmp_path / "ball.ply")
@@ -40,11 +45,20 @@ def test_fitted_sphere_mesh_is_within_one_percent_of_the_radius(fitted, tmp_path
     assert info["faces"] == len(m.faces) > 1000
     assert m.is_watertight
     assert m.volume > 0  # faces oriented outwards
+    # every vertex within a voxel or so of the sphere the images were rendered from
+    vox = float(np.max(field.voxel_size))
+    off = np.abs(np.linalg.norm(m.vertices - CENTRE, axis=1) - RADIUS) / vox
+    assert off.max() < VERTEX_MAX_VOX and off.mean() < VERTEX_MEAN_VOX, (off.max(), off.mean())
     assert abs(m.volume / _sphere_volume(RADIUS) - 1) < 0.05
     assert chamfer_to_sphere(m, CENTRE, RADIUS) < 0.01 * RADIUS
-    # the fitted σ does not saturate: the half-interior level carves the sphere well inside
-    half = auto_level(field.sigma)
-    assert info["level"] == pytest.approx(auto_level(field.sigma, field.voxel_size, fitted=True))
+    # the fitted σ does not saturate: an iso-level at half the density deep inside the sphere (read
+    # from the grid here) carves the surface well inside, so the exported level must be far below it
+    lo, hi = np.asarray(field.bbox_min), np.asarray(field.bbox_max)
+    n_xyz = field.sigma.shape[::-1]  # grids are stored [z, y, x]
+    x, y, z = (lo[a] + (np.arange(n_xyz[a]) + 0.5) * (hi[a] - lo[a]) / n_xyz[a] for a in range(3))
+    zz, yy, xx = np.meshgrid(z, y, x, indexing="ij")
+    deep = np.sqrt(xx ** 2 + yy ** 2 + zz ** 2) < 0.5 * RADIUS
+    half = 0.5 * float(np.median(field.sigma[deep]))
     assert info["level"] < 0.25 * half
     v, f, _, _ = field_mesh(field, half)
     assert chamfer_to_sphere(trimesh.Trimesh(v, f, process=False), CENTRE, RADIUS) > 0.02 * RADIUS

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from npr_mi.data.dataset import DatasetConfig, load_dataset
-from npr_mi.field.config import preset
-from npr_mi.field.fit import checkpoint_path, fit_data, fit_field
+from npr_mi.fit import fit_data, fit_field
+from npr_mi.fit.checkpoint import checkpoint_path
+from npr_mi.fit.config import preset
 from npr_mi.field.io import load_field
 from npr_mi.pipeline import dataset_hash, dataset_key, ensure_dataset, ensure_fit, fit_key, scene_files
 

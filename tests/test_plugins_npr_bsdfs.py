@@ -4,6 +4,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from npr_mi.data.cameras import Camera, look_at
 from npr_mi.shading import formulas as F
 
 ALL_PARAMS = {
@@ -81,25 +82,67 @@ def _si(n_pts, rng):
     return si, wi
 
 
+def _checker(uv, c0, c1):
+    """Mitsuba's checkerboard texture: c0 where both fractional uv halves agree, else c1."""
+    m = (uv - np.floor(uv)) > 0.5
+    return np.where(m[:, 0] == m[:, 1], c0, c1)
+
+
+def hand_weight(kind, wo, wi, uv):
+    """The value of each style for N = z, L = wo, V = wi and the parameters of ALL_PARAMS, in numpy.
+
+    Written from the formulas with the literal numbers of the XML above (checkerboard
+    defaults: color0 = 0.4, color1 = 0.2).  Also returns the samples within 1e-4 of a
+    discontinuity (toon band edges, the spot threshold), where float32 may go either way.
+    """
+    ndl = wo[:, 2:3]
+    ndv = wi[:, 2:3]
+    h = wo + wi
+    h = h / np.linalg.norm(h, axis=1, keepdims=True)
+    ndh = np.clip(h[:, 2:3], 0.0, 1.0)
+    edge = np.zeros(len(wo), bool)
+    if kind == "blinn_phong":
+        kd = np.array([0.8, 0.3, 0.2])
+        w = kd * (0.2 + np.maximum(ndl, 0)) + 0.4 * ndh ** 1000 * (1 - 0.3)
+    elif kind == "specular_only":
+        w = np.repeat(0.8 * ndh ** 12 * (1 - 0.1), 3, 1)
+    elif kind == "gooch":
+        kd = _checker(uv, 0.4, 0.2)[:, None]
+        t = (1 + ndl) / 2
+        warm = np.array([0.3, 0.3, 0.0]) + 0.5 * kd
+        cool = np.array([0.0, 0.0, 0.45]) + 0.2 * kd
+        w = t * warm + (1 - t) * cool + 0.3 * ndh ** 40 * (1 - 0.5)
+    else:
+        kd = np.array([0.9, 0.4, 0.1])
+        # the roughness is a scalar lookup (Texture.eval_1), which in Mitsuba 3.9's checkerboard
+        # returns color1 where the colour lookup (eval) returns color0
+        r = _checker(uv, 0.5, 0.0)[:, None]
+        level = np.where(ndl >= 0.5, 1.0, np.where(ndl >= 0.0, 0.5, 0.1))
+        lobe = (1 - r) * ndh ** 50
+        w = kd * level + 0.5 * (1 - ndv) ** 3 + np.where(lobe >= 0.4, 0.6, 0.0)
+        edge = (np.min(np.abs(ndl - np.array([0.0, 0.5])), 1) < 1e-4) | (np.abs(lobe[:, 0] - 0.4) < 1e-4)
+    return w, edge
+
+
 @pytest.mark.parametrize("kind", sorted(ALL_PARAMS))
-def test_bsdf_interface_consistent(kind):
-    """eval = ρ cosθ/π with ρ the style's formula, sample weight = eval/pdf, pdf cosine-weighted."""
+def test_bsdf_weight_is_the_hand_computed_style(kind):
+    """sample weight = the style's value (computed by hand), eval = weight·cosθ/π, pdf cosine-weighted."""
     rng = np.random.default_rng(5)
     b = load_bsdf(kind, ALL_PARAMS[kind])
     ctx = mi.BSDFContext()
     si, wi = _si(256, rng)
     bs, w = b.sample(ctx, si, mi.Float(0.3), mi.Point2f(*rng.uniform(0, 1, (2, 256)).astype(np.float32)))
     val, pdf = b.eval_pdf(ctx, si, bs.wo)
+    wo = np.array(bs.wo).T.astype(np.float64)
     ok = np.array(bs.pdf) > 0
     assert ok.mean() > 0.9
+    np.testing.assert_allclose(np.array(bs.pdf)[ok], wo[ok, 2] / np.pi, rtol=1e-4)  # cosine-weighted
     np.testing.assert_allclose(np.array(pdf)[ok], np.array(bs.pdf)[ok], rtol=1e-4)
-    np.testing.assert_allclose(np.array(w).T[ok], (np.array(val).T / np.array(pdf)[:, None])[ok], rtol=2e-4, atol=1e-5)
-    # the weight is the style's value for L = wo, V = wi, N = z
-    albedo = b.albedo.eval(si)
-    rough = b.roughness.eval_1(si)
-    fn = F.STYLES[b.style][0]
-    rho = fn(mi.Vector3f(0, 0, 1), bs.wo, si.wi, albedo, b.params, rough)
-    np.testing.assert_allclose(np.array(w).T[ok], np.array(rho).T[ok], rtol=1e-4, atol=1e-6)
+    ref, edge = hand_weight(kind, wo, wi, np.array(si.uv).T.astype(np.float64))
+    sel = ok & ~edge
+    assert sel.sum() > 200
+    np.testing.assert_allclose(np.array(w).T[sel], ref[sel], rtol=1e-4, atol=2e-6)
+    np.testing.assert_allclose(np.array(val).T[sel], (ref * wo[:, 2:3] / np.pi)[sel], rtol=2e-4, atol=1e-6)
     # below the horizon: nothing
     si.wi = mi.Vector3f(0, 0, -1)
     assert np.all(np.array(b.eval(ctx, si, bs.wo)) == 0)
@@ -149,6 +192,71 @@ def test_stock_integrators_render(kind, integrator, sphere_obj):
     assert img.shape == (24, 24, 3)
     assert np.all(np.isfinite(img))
     assert img.max() > 0.01  # something was lit
+
+
+#: Relative pixel error of the stock renders against the hand reference (measured: median <= 0.0039,
+#: max 0.10 where a highlight changes within a pixel).
+STOCK_MEDIAN_REL, STOCK_MAX_REL = 0.005, 0.12
+STOCK_CAM = Camera(look_at((0.0, 1.0, 4.0)), 24, 24, np.radians(40))
+KD = np.array([0.8, 0.3, 0.2])
+
+
+def hand_direct(kind, cam, sub=8):
+    """Pixel means of direct lighting of the unit sphere by a point light (2, 3, 3), intensity 20.
+
+    For a BSDF whose value is ρ·cosθ/π, the stock integrators see L = ρ(N, L, V)·(N·L)/π·I/d²
+    (no other surface, no emitter in view).  ρ of each style at its defaults, by hand: Blinn-Phong
+    k_a = 0.1, k_s = 0.5, α = 32; specular k_s = 1, α = 32; Gooch 1998 b = y = 0.4, α = 0.2,
+    β = 0.6; toon levels 0.1 / 1 split at L·N = 0.4.  Averaged over sub × sub positions per pixel;
+    also returns the pixels fully on the sphere and away from the toon band edge.
+    """
+    h, w = cam.height, cam.width
+    ys, xs = np.meshgrid((np.arange(h * sub) + 0.5) / sub, (np.arange(w * sub) + 0.5) / sub, indexing="ij")
+    d = cam.pixel_directions(np.stack([xs, ys], -1))
+    o = cam.origin
+    b = d @ o
+    disc = b * b - (o @ o - 1.0)
+    hit = disc > 0
+    p = o + (-b - np.sqrt(np.maximum(disc, 0)))[..., None] * d
+    n, v = p, -d
+    to_l = np.array([2.0, 3.0, 3.0]) - p
+    r2 = np.sum(to_l * to_l, -1, keepdims=True)
+    l = to_l / np.sqrt(r2)
+    hv = (l + v) / np.linalg.norm(l + v, axis=-1, keepdims=True)
+    ndl = np.sum(n * l, -1, keepdims=True)
+    ndh = np.clip(np.sum(n * hv, -1, keepdims=True), 0, 1)
+    rho = {"blinn_phong": KD * (0.1 + np.maximum(ndl, 0)) + 0.5 * ndh ** 32,
+           "specular_only": np.repeat(ndh ** 32, 3, -1),
+           "gooch": (1 + ndl) / 2 * (np.array([0.4, 0.4, 0.0]) + 0.6 * KD)
+           + (1 - ndl) / 2 * (np.array([0.0, 0.0, 0.4]) + 0.2 * KD),
+           "toon": KD * np.where(ndl >= 0.4, 1.0, 0.1)}[kind]
+    radiance = np.where(hit[..., None] & (ndl > 0), rho * ndl / np.pi * 20.0 / r2, 0.0)
+    mean = radiance.reshape(h, sub, w, sub, 3).mean(axis=(1, 3))
+    full = hit.reshape(h, sub, w, sub).all(axis=(1, 3))
+    edge = (np.abs(ndl[..., 0] - 0.4) < 0.05).reshape(h, sub, w, sub).any(axis=(1, 3))
+    lit = (ndl[..., 0] > 0.02).reshape(h, sub, w, sub).all(axis=(1, 3))
+    empty = ~hit.reshape(h, sub, w, sub).any(axis=(1, 3))
+    if kind != "toon":
+        edge[:] = False
+    return mean, full & lit & ~edge, empty
+
+
+@pytest.mark.parametrize("integrator", ["direct", "path"])
+@pytest.mark.parametrize("kind", sorted(ALL_PARAMS))
+def test_stock_integrators_match_the_hand_computed_direct_light(kind, integrator):
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": integrator},
+        "s": {"type": "sphere", "bsdf": {"type": kind, "albedo": {"type": "rgb", "value": KD.tolist()}}},
+        "l": {"type": "point", "position": [2.0, 3.0, 3.0], "intensity": {"type": "rgb", "value": [20.0] * 3}},
+        "sensor": STOCK_CAM.sensor_dict(spp=256, pixel_format="rgb"),
+    })
+    img = np.array(mi.render(scene, seed=3))
+    ref, sel, empty = hand_direct(kind, STOCK_CAM)
+    assert sel.sum() > 100
+    err = np.abs(img[sel] - ref[sel]) / np.maximum(ref[sel], 0.02)
+    # Monte Carlo pixel sampling against an 8 × 8 grid of the same pixel
+    assert np.median(err) < STOCK_MEDIAN_REL and err.max() < STOCK_MAX_REL, (np.median(err), err.max())
+    assert np.all(img[empty] == 0)
 
 
 def test_traverse_update_revalidates():

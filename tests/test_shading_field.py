@@ -94,31 +94,52 @@ def test_argument_errors(aovs):
     assert np.all(np.isfinite(shade_aovs(no_albedo, "specular", None, CAM)))
 
 
-def _compiled(history):
-    return sum(1 for k in history if k.get("type") == dr.KernelType.JIT and not k.get("cache_hit", True))
+def _jit_kernels(fn):
+    """The hashes of the JIT kernels ``fn()`` launches (Dr.Jit's kernel history).
 
-
-def test_new_parameter_values_reuse_the_kernel(aovs):
-    cam2 = CAM.with_resolution(24, 20)
-    aovs2 = analytic_sphere_aovs(cam2, radius=0.9, roughness=0.5)
-    runs = {
-        "gooch": [(GOOCH_1998, "point:1,2,3", (1, 1, 1), CAM, aovs),
-                  (GOOCH_PAPER, "point:-3,1,2", (0, 0, 0), cam2, aovs2)],
-        "toon": [(ToonParams(thresholds=(0.0, 0.5), levels=(0.1, 0.5, 1.0), rim=0.2), "dir:0,-1,0", (1, 1, 1), CAM, aovs),
-                 (ToonParams(thresholds=(-0.3, 0.8), levels=(0.2, 0.4, 0.9), rim=0.7, rim_power=2), "dir:1,0,0",
-                  (0.5, 0.5, 0.5), cam2, aovs2)],
-        "blinn_phong": [(BlinnPhongParams(shininess=8), "headlight", (1, 1, 1), CAM, aovs),
-                        (BlinnPhongParams(shininess=1000, specular=0.1, ambient=0.3), "headlight", (0, 1, 0), cam2, aovs2)],
-    }
+    Compared by hash, not by a cache-hit flag, so the answer does not depend on
+    what the kernel cache on disk holds: a parameter baked into a kernel as a
+    literal changes the kernel's IR and therefore its hash.
+    """
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
-        for style, (first, second) in runs.items():
-            shade_aovs(first[4], first[0], first[1], first[3], first[2])
-            dr.kernel_history()  # clears the history
-            out = shade_aovs(second[4], second[0], second[1], second[3], second[2])
-            hist = dr.kernel_history()
-            assert any(k.get("type") == dr.KernelType.JIT for k in hist), "no kernel ran"
-            assert _compiled(hist) == 0, (style, hist)
-            assert np.all(np.isfinite(out))
+        dr.kernel_history()  # clears the history
+        out = fn()
+        hashes = [k["hash"] for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert np.all(np.isfinite(out))
+    return out, set(hashes)
+
+
+RUNS = {
+    "gooch": [(GOOCH_1998, "point:1,2,3", (1, 1, 1)), (GOOCH_PAPER, "point:-3,1,2", (0, 0, 0))],
+    "toon": [(ToonParams(thresholds=(0.0, 0.5), levels=(0.1, 0.5, 1.0), rim=0.2), "dir:0,-1,0", (1, 1, 1)),
+             (ToonParams(thresholds=(-0.3, 0.8), levels=(0.2, 0.4, 0.9), rim=0.7, rim_power=2), "dir:1,0,0",
+              (0.5, 0.5, 0.5))],
+    "blinn_phong": [(BlinnPhongParams(shininess=8), "headlight", (1, 1, 1)),
+                    (BlinnPhongParams(shininess=1000, specular=0.1, ambient=0.3), "headlight", (0, 1, 0))],
+}
+
+
+@pytest.mark.parametrize("style", sorted(RUNS))
+def test_new_parameter_values_reuse_the_kernel(aovs, style):
+    first, second = RUNS[style]
+    other = analytic_sphere_aovs(CAM, center=(0.1, 0.0, -0.2), radius=0.9, albedo=(0.2, 0.9, 0.4), roughness=0.5)
+    a, warm = _jit_kernels(lambda: shade_aovs(aovs, first[0], first[1], CAM, first[2]))
+    b, measured = _jit_kernels(lambda: shade_aovs(other, second[0], second[1], CAM, second[2]))
+    assert measured, "no kernel ran"
+    assert measured <= warm, f"{style}: new parameter values compiled {len(measured - warm)} new kernel(s)"
+    assert np.abs(a - b).max() > 0.1  # the new values were really used
+
+
+def test_another_image_size_reuses_the_kernel():
+    # the warm-up camera is new too (its rays are not cached yet), so both calls run the same steps
+    cam1 = Camera(look_at((-0.5, 1.0, 4.0)), 40, 32, np.radians(45))
+    cam2 = cam1.with_resolution(24, 20)
+    aovs1 = analytic_sphere_aovs(cam1, radius=1.0, roughness=0.25)
+    aovs2 = analytic_sphere_aovs(cam2, radius=0.9, roughness=0.5)
+    _, warm = _jit_kernels(lambda: shade_aovs(aovs1, GOOCH_PAPER, "point:1,2,3", cam1))
+    out, measured = _jit_kernels(lambda: shade_aovs(aovs2, GOOCH_PAPER, "point:1,2,3", cam2))
+    assert out.shape == (20, 24, 3)
+    assert measured and measured <= warm, "a new image size compiled a new kernel"

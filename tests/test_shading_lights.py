@@ -1,4 +1,6 @@
 """The NPR light model: spellings, Mitsuba emitters, directions L."""
+from pathlib import Path
+
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -82,3 +84,48 @@ def test_lights_from_emitters_and_props():
     props["light"] = "headlight"
     with pytest.raises(ValueError, match="only one"):
         light_from_props(props)
+
+
+SKY = str(Path(__file__).resolve().parent.parent / "scenes" / "sky.exr")
+
+
+def test_an_environment_map_falls_back_to_the_other_lights_or_the_headlight():
+    from npr_mi.shading.lights import model_lights
+
+    sun = {"type": "directional", "direction": [0, -1, 0], "irradiance": [3, 3, 3]}
+    amb = {"type": "constant", "radiance": [0.2, 0.2, 0.2]}
+    env = {"type": "envmap", "filename": "envmap.exr", "scale": 1.0}
+    # the fitted model shades directional, point and constant lights; one envmap among them and
+    # the fit estimates the environment itself (no lights given to the model)
+    assert model_lights([sun, amb]) == [sun, amb]
+    assert model_lights([sun, env]) is None and model_lights([env]) is None
+    assert model_lights([]) is None and model_lights(None) is None
+    # NPR shading of a mesh scene: the envmap is skipped for the first usable light ...
+    with_sun = mi.load_dict({"type": "scene", "e": {"type": "envmap", "filename": SKY},
+                             "s": {"type": "directional", "direction": [0.0, -1.0, 0.0]}})
+    assert light_from_scene(with_sun) == Light("directional", (0.0, -1.0, 0.0))
+    # ... and an envmap alone gives the default (the headlight)
+    alone = mi.load_dict({"type": "scene", "e": {"type": "envmap", "filename": SKY}})
+    assert light_from_scene(alone) is HEADLIGHT and light_from_scene(alone, default=None) is None
+
+
+def test_npr_integrator_under_an_envmap_alone_shades_with_the_headlight():
+    def render(light=None):
+        integ = {"type": "npr"} if light is None else {"type": "npr", "light": light}
+        return np.array(mi.render(mi.load_dict({
+            "type": "scene", "integrator": integ, "e": {"type": "envmap", "filename": SKY},
+            "s": {"type": "sphere", "bsdf": {"type": "blinn_phong", "albedo": {"type": "rgb", "value": [0.6, 0.4, 0.2]}}},
+            "sensor": {"type": "perspective", "fov": 30, "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                                                                  "rfilter": {"type": "box"}},
+                       "to_world": mi.ScalarTransform4f().look_at([0, 0, 5], [0, 0, 0], [0, 1, 0])}}), spp=1))
+
+    img = render()
+    np.testing.assert_allclose(img, render("headlight"), atol=1e-6)
+    # the headlight: L = V = H, so a pixel is k_d·(0.1 + c) + 0.5·c^32 with c = N·V; c follows from
+    # red − green = (0.6 − 0.4)·(0.1 + c), and blue must then be 0.2·(0.1 + c) + 0.5·c^32
+    hit = np.abs(img - 1.0).max(-1) > 1e-6  # misses are the white background
+    assert 50 < hit.sum() < 256
+    c = (img[hit][:, 0] - img[hit][:, 1]) / 0.2 - 0.1
+    assert c.min() > 0 and c.max() > 0.99
+    np.testing.assert_allclose(img[hit][:, 2], 0.2 * (0.1 + c) + 0.5 * c ** 32, atol=2e-5)
+    assert np.abs(img - render("dir:0,-1,0")).max() > 0.1  # the light really matters

@@ -30,13 +30,22 @@ class Camera:
     width, height : int
         Image size in pixels.
     fov_x : float
-        Horizontal field of view in radians (NeRF's ``camera_angle_x``).
+        Horizontal field of view in radians (NeRF's ``camera_angle_x``); it
+        sets the horizontal focal length ``fx = width / (2 tan(fov_x / 2))``.
+    fy : float, optional
+        Vertical focal length in pixels; default ``fx`` (square pixels).
+    cx, cy : float, optional
+        Principal point in pixels (x right, y down from the top-left image
+        corner); default the image centre ``(width / 2, height / 2)``.
     """
 
     c2w: np.ndarray
     width: int
     height: int
     fov_x: float
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
 
     def __post_init__(self):
         c2w = np.asarray(self.c2w, dtype=np.float64)
@@ -50,18 +59,44 @@ class Camera:
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
         object.__setattr__(self, "fov_x", float(self.fov_x))
+        defaults = {"fy": self.focal, "cx": 0.5 * self.width, "cy": 0.5 * self.height}
+        for name, default in defaults.items():
+            v = getattr(self, name)
+            v = default if v is None else float(v)
+            if not np.isfinite(v) or (name == "fy" and v <= 0):
+                raise ValueError(f"{name}: must be finite{' and > 0' if name == 'fy' else ''}, got {v}")
+            object.__setattr__(self, name, v)
+
+    @classmethod
+    def from_intrinsics(cls, c2w, width: int, height: int, fx: float, fy: float | None = None,
+                        cx: float | None = None, cy: float | None = None) -> "Camera":
+        """A camera from focal lengths and principal point in pixels (nerfstudio/OpenCV intrinsics)."""
+        fx = float(fx)
+        if not np.isfinite(fx) or fx <= 0:
+            raise ValueError(f"fx: must be finite and > 0, got {fx}")
+        return cls(c2w, width, height, 2.0 * np.arctan(0.5 * int(width) / fx), fy, cx, cy)
+
+    @property
+    def centred(self) -> bool:
+        """Square pixels and the principal point at the image centre."""
+        return (abs(self.fy - self.focal) <= 1e-9 * self.focal and abs(self.cx - 0.5 * self.width) <= 1e-9
+                and abs(self.cy - 0.5 * self.height) <= 1e-9)
 
     # --- intrinsics -----------------------------------------------------
     @property
     def focal(self) -> float:
-        """Focal length in pixels (square pixels)."""
+        """Horizontal focal length ``fx`` in pixels."""
         return 0.5 * self.width / np.tan(0.5 * self.fov_x)
+
+    @property
+    def fx(self) -> float:
+        """Horizontal focal length in pixels (same as :attr:`focal`)."""
+        return self.focal
 
     @property
     def K(self) -> np.ndarray:
         """3×3 intrinsic matrix mapping camera (x right, y down, z forward) to pixels."""
-        f = self.focal
-        return np.array([[f, 0, 0.5 * self.width], [0, f, 0.5 * self.height], [0, 0, 1.0]])
+        return np.array([[self.focal, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
 
     @property
     def origin(self) -> np.ndarray:
@@ -72,17 +107,18 @@ class Camera:
         return -self.c2w[:3, 2] / np.linalg.norm(self.c2w[:3, 2])
 
     def with_resolution(self, width: int, height: int | None = None) -> "Camera":
-        """The same camera with another image size (same horizontal fov)."""
+        """The same camera with another image size (same horizontal fov; focal lengths and
+        principal point scaled with the image)."""
         height = height if height is not None else round(width * self.height / self.width)
-        return Camera(self.c2w, width, height, self.fov_x)
+        sx, sy = width / self.width, height / self.height
+        return Camera(self.c2w, width, height, self.fov_x, self.fy * sx, self.cx * sx, self.cy * sy)
 
     # --- rays and projection ------------------------------------------
     def pixel_directions(self, px: np.ndarray) -> np.ndarray:
         """Unit world-space directions through continuous pixel positions ``px`` (..., 2) = (x, y)."""
         px = np.asarray(px, dtype=np.float64)
-        f = self.focal
         d_cam = np.stack(
-            [(px[..., 0] - 0.5 * self.width) / f, -(px[..., 1] - 0.5 * self.height) / f,
+            [(px[..., 0] - self.cx) / self.focal, -(px[..., 1] - self.cy) / self.fy,
              -np.ones(px.shape[:-1])], axis=-1)
         d = d_cam @ self.c2w[:3, :3].T
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
@@ -106,8 +142,8 @@ class Camera:
         pc = p @ w2c[:3, :3].T + w2c[:3, 3]
         z = -pc[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            x = self.focal * pc[:, 0] / z + 0.5 * self.width
-            y = -self.focal * pc[:, 1] / z + 0.5 * self.height
+            x = self.focal * pc[:, 0] / z + self.cx
+            y = -self.fy * pc[:, 1] / z + self.cy
         bad = z <= 1e-12
         x[bad] = np.nan
         y[bad] = np.nan
@@ -127,7 +163,10 @@ class Camera:
                   "pixel_format": pixel_format, "rfilter": {"type": rfilter}}
         if film:
             film_d.update(film)
-        return {
+        if abs(self.fy - self.focal) > 1e-6 * self.focal:
+            raise ValueError(f"camera: fx {self.focal:.6g} != fy {self.fy:.6g}; Mitsuba's perspective "
+                             "sensor has square pixels")
+        d = {
             "type": "perspective",
             "fov": float(np.degrees(self.fov_x)),
             "fov_axis": "x",
@@ -137,6 +176,12 @@ class Camera:
             "film": film_d,
             "sampler": {"type": sampler, "sample_count": int(spp), "seed": int(seed)},
         }
+        if not self.centred:
+            # Mitsuba's offsets are in film widths / heights and of the opposite sign to the
+            # principal point's shift (checked against pixel_directions in the tests)
+            d["principal_point_offset_x"] = float((0.5 * self.width - self.cx) / self.width)
+            d["principal_point_offset_y"] = float((0.5 * self.height - self.cy) / self.height)
+        return d
 
     def sensor(self, **kw):
         """A loaded ``mi.Sensor`` (see :meth:`sensor_dict`)."""
@@ -172,6 +217,8 @@ def sphere_cameras(n: int, radius: float, fov_x: float, res: int, seed: int = 0,
     """``n`` cameras spread evenly over a sphere (Fibonacci lattice, seeded random rotation)."""
     if n < 1:
         raise ValueError(f"views: must be >= 1, got {n}")
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius: must be finite and > 0, got {radius}")
     rng = np.random.default_rng(seed)
     i = np.arange(n) + 0.5
     z = 1.0 - 2.0 * i / n
@@ -188,8 +235,32 @@ def orbit_cameras(n: int, radius: float, fov_x: float, res: int, elevation_deg: 
     """``n`` consecutive cameras on a circular orbit around +y at the given elevation."""
     if n < 1:
         raise ValueError(f"test-views: must be >= 1, got {n}")
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius: must be finite and > 0, got {radius}")
     el = np.radians(elevation_deg)
     az = np.radians(start_deg) + 2 * np.pi * np.arange(n) / n
     t = np.asarray(target, dtype=np.float64)
     dirs = np.stack([np.cos(el) * np.sin(az), np.full(n, np.sin(el)), np.cos(el) * np.cos(az)], -1)
     return [Camera(look_at(t + radius * d, t), res, res, fov_x) for d in dirs]
+
+
+def frame_box(bbox_min, bbox_max) -> tuple[np.ndarray, float]:
+    """Centre and size of a scene box, the frame of the dataset cameras.
+
+    Returns the box centre and half its largest extent (1 for a scene normalised to
+    [-1, 1]³), so that cameras placed at ``size * radius`` around ``centre`` frame a
+    scene of any units and offset as they frame a normalised one.
+
+    Raises
+    ------
+    ValueError
+        A box that is not finite or has no extent (its largest extent is 0).
+    """
+    lo = np.asarray(bbox_min, np.float64).reshape(3)
+    hi = np.asarray(bbox_max, np.float64).reshape(3)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi >= lo)):
+        raise ValueError(f"bbox: expected a finite box with max >= min, got {lo.tolist()} .. {hi.tolist()}")
+    size = 0.5 * float(np.max(hi - lo))
+    if not size > 0:
+        raise ValueError(f"bbox: the box {lo.tolist()} .. {hi.tolist()} has no extent")
+    return 0.5 * (lo + hi), size

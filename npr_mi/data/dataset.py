@@ -15,6 +15,7 @@ Layout written by :func:`make_dataset`::
       lights.json              the scene's emitters (see :mod:`npr_mi.data.lights`)
       meta.json                scene name, bbox, materials, settings
       envmap.exr               only when the scene has an environment map
+      .npr-mi-dataset          marker: the entries npr-mi wrote (``--overwrite`` replaces only these folders)
 
 ``transforms_<split>.json`` (NeRF keys first, ours after them)
     ``camera_angle_x``: horizontal field of view in radians;
@@ -66,17 +67,25 @@ import numpy as np
 
 from npr_mi.utils import atomic_path, progress
 
-from .cameras import Camera, orbit_cameras, sphere_cameras
+from .cameras import Camera, frame_box, orbit_cameras, sphere_cameras
+from .parsers import Dataset, DatasetError, load_dataset, read_image  # noqa: F401  (the read side)
+from .parsers.nerf_synthetic import GT_LAYERS  # noqa: F401
 
 FORMAT = "npr-mi-dataset"
 VERSION = 1
 SPLITS = ("train", "test")
 LINE_TYPES = ("silhouette", "crease", "border")
-GT_LAYERS = ("albedo", "depth", "normal", "roughness", "mask")
-
-
-class DatasetError(ValueError):
-    """A dataset folder or file that cannot be read; the message names it."""
+#: Written into every dataset folder: ``--overwrite`` replaces only folders that hold it (JSON list of the
+#: top-level entries written).
+MARKER = ".npr-mi-dataset"
+#: The top-level entries of a dataset folder (besides the environment maps of the scene's emitters).
+_DATASET_ENTRIES = {"transforms_train.json", "transforms_test.json", "train", "test", "lights.json", "meta.json",
+                    MARKER}
+#: Upper bounds of the settings, checked before rendering.
+MAX_RES = 4096
+MAX_SPP = 4096
+MAX_VIEWS = 10_000
+MAX_SAMPLES = 1 << 28  # res² x spp of one view (one wavefront)
 
 
 def scenes_dir() -> Path:
@@ -110,7 +119,9 @@ class DatasetConfig:
     max_depth : int
         Path length of the path tracer (3: direct light and one indirect bounce).
     radius : float
-        Camera distance from the origin.
+        Camera distance from the centre of the scene's box, in half-extents of the box
+        (half its largest extent): the cameras frame a scene of any units and offset as
+        they frame one normalised to [-1, 1]³ (where it is the distance in world units).
     fov_deg : float
         Horizontal field of view in degrees.
     elevation_deg : float
@@ -149,90 +160,48 @@ class DatasetConfig:
             raise ValueError(f"--fov-deg: must lie in (0, 180), got {self.fov_deg}")
         if not 0 <= self.crease_deg < 180:
             raise ValueError(f"--crease-deg: must lie in [0, 180), got {self.crease_deg}")
+        for name, hi in (("views", MAX_VIEWS), ("test_views", MAX_VIEWS), ("res", MAX_RES), ("spp", MAX_SPP),
+                         ("max_depth", 64)):
+            if getattr(self, name) > hi:
+                raise ValueError(f"--{name.replace('_', '-')}: at most {hi}, got {getattr(self, name)}")
+        if self.res * self.res * self.spp > MAX_SAMPLES:
+            raise ValueError(f"--spp: at most {max(1, MAX_SAMPLES // (self.res * self.res))} at --res {self.res} "
+                             f"(a view traces res² x spp <= {MAX_SAMPLES} samples in one pass), got {self.spp}")
         return self
 
-    def cameras(self, split: str) -> list[Camera]:
-        """The cameras of ``split`` ('train' or 'test')."""
+    def cameras(self, split: str, bbox=None) -> list[Camera]:
+        """The cameras of ``split`` ('train' or 'test') around the scene box ``bbox``
+        (``[[min xyz], [max xyz]]`` or a Mitsuba bounding box; default [-1, 1]³)."""
         fov = np.radians(self.fov_deg)
+        if bbox is None:
+            centre, size = np.zeros(3), 1.0
+        else:
+            lo, hi = (bbox.min, bbox.max) if hasattr(bbox, "min") else bbox
+            centre, size = frame_box(np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64))
+        radius = self.radius * size
         if split == "train":
-            return sphere_cameras(self.views, self.radius, fov, self.res, seed=self.seed)
+            return sphere_cameras(self.views, radius, fov, self.res, seed=self.seed, target=centre)
         if split == "test":
-            return orbit_cameras(self.test_views, self.radius, fov, self.res, elevation_deg=self.elevation_deg)
+            return orbit_cameras(self.test_views, radius, fov, self.res, elevation_deg=self.elevation_deg,
+                                 target=centre)
         raise ValueError(f"split: expected 'train' or 'test', got {split!r}")
 
 
 # ---------------------------------------------------------------- images ---
-def _encode_srgb8(rgb: np.ndarray) -> np.ndarray:
-    import colour
-
-    x = np.clip(np.nan_to_num(np.asarray(rgb, dtype=np.float64)), 0.0, 1.0)
-    return np.round(np.asarray(colour.cctf_encoding(x, function="sRGB")) * 255.0).astype(np.uint8)
-
-
-def _decode_srgb(x: np.ndarray) -> np.ndarray:
-    import colour
-
-    return np.asarray(colour.cctf_decoding(np.asarray(x, dtype=np.float64), function="sRGB"), dtype=np.float32)
-
-
 def write_rgba_png(path, rgba: np.ndarray) -> Path:
     """Write linear RGB + straight alpha (H, W, 4) as an 8-bit sRGB RGBA PNG (atomically)."""
-    import imageio.v3 as iio
+    from npr_mi.images import write_png
 
     rgba = np.asarray(rgba, dtype=np.float32)
     if rgba.ndim != 3 or rgba.shape[2] != 4:
         raise ValueError(f"rgba: expected (H, W, 4), got {rgba.shape}")
-    out = np.empty(rgba.shape, dtype=np.uint8)
-    out[..., :3] = _encode_srgb8(rgba[..., :3])
-    out[..., 3] = np.round(np.clip(np.nan_to_num(rgba[..., 3]), 0, 1) * 255.0).astype(np.uint8)
-    with atomic_path(path, suffix=".png") as tmp:
-        iio.imwrite(tmp, out, extension=".png")
-    return Path(path)
-
-
-def read_image(path) -> np.ndarray:
-    """Read an 8/16-bit sRGB PNG/JPEG (or a linear EXR) as (H, W, 4) float32 linear RGB + straight alpha.
-
-    Images without alpha get alpha 1; grey images are expanded to RGB.
-    """
-    import imageio.v3 as iio
-
-    path = Path(path)
-    if path.suffix.lower() == ".exr":
-        from .exr import read_exr
-
-        layers = read_exr(path)
-        img = layers.get("", next(iter(layers.values())))
-        img = np.asarray(img, dtype=np.float32)
-        if img.ndim == 2:
-            img = img[..., None]
-        if img.shape[2] == 1:
-            img = np.repeat(img, 3, axis=2)
-        if img.shape[2] == 3:
-            img = np.concatenate([img, np.ones_like(img[..., :1])], axis=2)
-        return img[..., :4]
-    try:
-        raw = iio.imread(path)
-    except Exception as e:
-        raise DatasetError(f"{path}: not a readable image ({str(e).splitlines()[0] if str(e) else type(e).__name__})")
-    if raw.ndim == 2:
-        raw = raw[..., None]
-    if raw.ndim != 3:
-        raise DatasetError(f"{path}: unexpected image shape {raw.shape}")
-    scale = 65535.0 if raw.dtype == np.uint16 else 255.0 if raw.dtype == np.uint8 else 1.0
-    x = raw.astype(np.float32) / scale
-    if x.shape[2] in (1, 2):
-        x = np.concatenate([np.repeat(x[..., :1], 3, axis=2), x[..., 1:]], axis=2)
-    rgb = _decode_srgb(x[..., :3])
-    a = x[..., 3] if x.shape[2] >= 4 else np.ones(x.shape[:2], dtype=np.float32)
-    return np.concatenate([rgb, a[..., None]], axis=2).astype(np.float32)
+    return write_png(path, rgba)
 
 
 def _write_mask_png(path, m: np.ndarray) -> None:
-    import imageio.v3 as iio
+    from npr_mi.images import write_png
 
-    with atomic_path(path, suffix=".png") as tmp:
-        iio.imwrite(tmp, (np.asarray(m) > 0).astype(np.uint8) * 255, extension=".png")
+    write_png(path, np.asarray(m) > 0)
 
 
 # ---------------------------------------------------------------- writing ---
@@ -250,7 +219,7 @@ def _view_seed(seed: int, split: str, i: int) -> int:
 
 def _write_json(path: Path, obj) -> None:
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=2) + "\n")
+        tmp.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
 
 
 def _publish_permissions(root: Path) -> None:
@@ -265,27 +234,60 @@ def _publish_permissions(root: Path) -> None:
             os.chmod(os.path.join(dirpath, f), 0o666 & ~umask)
 
 
-def _prepare_out(out: Path, overwrite: bool) -> Path:
-    """Check ``out`` and create the temporary folder next to it; errors name ``out``."""
+def _written_by_npr_mi(out: Path) -> list[str] | None:
+    """The top-level entries npr-mi wrote into dataset folder ``out``, or None when it did not write it."""
+    marker = out / MARKER
+    if marker.is_file():
+        try:
+            names = json.loads(marker.read_text())
+        except (OSError, ValueError):
+            return None
+        return [str(n) for n in names] if isinstance(names, list) else None
+    try:  # a dataset written before the marker existed
+        meta = json.loads((out / "meta.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        return None
+    return sorted(_DATASET_ENTRIES | {p.name for p in out.glob("envmap*")})
+
+
+def _check_out(out: Path, overwrite: bool, scene_path: Path) -> None:
+    """Refuse an ``out`` that must not be written or replaced; errors name ``out``."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        raise ValueError(f"{out}: exists and is not empty (pass --overwrite to replace it)")
-    anc = out.parent
-    while not anc.exists() and anc != anc.parent:
-        anc = anc.parent
-    if anc.exists() and not anc.is_dir():
-        raise ValueError(f"{out}: cannot write the dataset here ({anc} is not a directory)")
+    rs, ro = scene_path.resolve(), out.resolve()
+    if rs == ro or ro in rs.parents:
+        raise ValueError(f"{out}: holds the input scene {scene_path}; write the dataset elsewhere")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise ValueError(f"{out}: exists and is not empty (pass --overwrite to replace it)")
+        ours = _written_by_npr_mi(out)
+        if ours is None:
+            raise ValueError(f"{out}: --overwrite replaces only a dataset folder written by npr-mi, "
+                             f"and this one is not (no {MARKER}); remove it yourself or pick another folder")
+        other = sorted(p.name for p in out.iterdir() if p.name not in ours)
+        if other:
+            raise ValueError(f"{out}: --overwrite would delete {other[0]!r}"
+                             f"{f' and {len(other) - 1} more' if len(other) > 1 else ''}, which npr-mi did not "
+                             f"write; move it out first")
+
+
+def _prepare_out(out: Path) -> Path:
+    """Create the temporary folder next to ``out`` (after removing stale ones); errors name ``out``."""
+    from npr_mi.utils import remove_stale_temporaries, temp_prefix
+
+    remove_stale_temporaries(out)
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        return Path(tempfile.mkdtemp(prefix=temp_prefix(out), dir=out.parent))
     except OSError as e:
         raise ValueError(f"{out}: cannot write the dataset here ({e.strerror or e})") from None
-    return tmp
 
 
 def _commit(tmp: Path, out: Path) -> None:
     """Move the finished temporary folder onto ``out`` (replacing an old one)."""
+    names = sorted({p.name for p in tmp.iterdir()} | {MARKER})
+    (tmp / MARKER).write_text(json.dumps(names) + "\n")
     _publish_permissions(tmp)
     old = None
     if out.exists():
@@ -301,7 +303,12 @@ def make_dataset(scene_path, out, config: DatasetConfig | None = None, overwrite
     """Render ``scene_path`` into a dataset folder ``out`` (layout in the module docstring).
 
     The dataset is written into a temporary folder next to ``out`` and
-    renamed onto it at the end: on any error nothing is left behind.
+    renamed onto it at the end: on any error nothing is left behind.  While
+    it is written, the lock ``.<out>.lock`` keeps a second process from
+    writing the same folder (it fails at once); temporaries left by killed
+    runs are removed (and reported on stderr).  Every dataset folder holds
+    the marker :data:`MARKER`; ``overwrite`` replaces only such a folder, and
+    only when it holds nothing npr-mi did not write.
 
     Parameters
     ----------
@@ -312,7 +319,7 @@ def make_dataset(scene_path, out, config: DatasetConfig | None = None, overwrite
     config : DatasetConfig, optional
         Views, resolution, samples, seed... (defaults: 48 + 16 views, 256², 128 spp).
     overwrite : bool
-        Replace a non-empty ``out``.
+        Replace a non-empty ``out`` that npr-mi wrote.
     lines : bool
         Also write the ground-truth line maps.
 
@@ -326,75 +333,88 @@ def make_dataset(scene_path, out, config: DatasetConfig | None = None, overwrite
     FileNotFoundError
         The scene file does not exist.
     ValueError
-        Invalid settings, a scene Mitsuba rejects or without shapes, or an
-        ``out`` that cannot be written; the message names the argument or file.
+        Invalid settings, a scene Mitsuba rejects or without shapes, an
+        ``out`` that cannot be written, must not be replaced, or is being
+        written by another process; the message names the argument or file.
     """
-    from .exr import write_exr
-    from .lights import scene_lights, write_lights
-    from .groundtruth import ViewRenderer, load_scene, material_table, render_gt
-
     config = (config or DatasetConfig()).validate()
     scene_path = Path(scene_path)
     if not scene_path.is_file():
         raise FileNotFoundError(f"{scene_path}: no such scene file")
     out = Path(out)
-    tmp = _prepare_out(out, overwrite)
-    try:
-        scene = load_scene(scene_path)
-        if lines:
-            from npr_mi.data.gt_lines import mesh_lines
-        materials = material_table(scene)
-        lights = scene_lights(scene, out_dir=tmp, scene_dir=scene_path.parent)
-        write_lights(tmp / "lights.json", lights)
-        renderer = ViewRenderer(scene, spp=config.spp, max_depth=config.max_depth)
+    _check_out(out, overwrite, scene_path)
+    from npr_mi.utils import check_writable, output_lock
 
-        cams = {s: config.cameras(s) for s in SPLITS}
-        bar = progress(total=sum(len(c) for c in cams.values()), desc=f"dataset {scene_path.stem}", unit="view")
-        for split in SPLITS:
-            (tmp / split).mkdir()
-            frames = []
-            for i, cam in enumerate(cams[split]):
-                stem = f"{split}/r_{i}"
-                rgba = renderer.render(cam, seed=_view_seed(config.seed, split, i))
-                write_rgba_png(tmp / f"{stem}.png", rgba)
-                gt = render_gt(scene, cam, materials)
-                frame = {"file_path": f"./{stem}", "transform_matrix": cam.c2w.tolist(), "gt": f"./{stem}_gt.exr"}
-                if lines:
-                    lm = mesh_lines(scene, cam, crease_deg=config.crease_deg)
-                    frame["lines"] = {}
-                    for t in LINE_TYPES:
-                        _write_mask_png(tmp / f"{stem}_{t}.png", lm[t])
-                        frame["lines"][t] = f"./{stem}_{t}.png"
-                    if "depth" in lm:
-                        gt["line_depth"] = np.nan_to_num(np.asarray(lm["depth"], dtype=np.float32), nan=0.0)
-                write_exr(tmp / f"{stem}_gt.exr", gt)
-                frames.append(frame)
-                bar.update(1)
-            _write_json(tmp / f"transforms_{split}.json", {
-                "camera_angle_x": float(np.radians(config.fov_deg)), "w": config.res, "h": config.res,
-                "frames": frames})
-        bar.close()
-
-        bb = scene.bbox()
-        meta = {
-            "format": FORMAT, "version": VERSION, "scene": scene_path.stem,
-            "scene_file": str(scene_path.resolve()), "scene_sha256": _sha256(scene_path),
-            "bbox": [[float(x) for x in bb.min], [float(x) for x in bb.max]],
-            "all_diffuse": all(m["diffuse"] for m in materials),
-            "materials": [{k: v for k, v in m.items() if k != "index"} for m in materials],
-            "background": "transparent",
-            "settings": asdict(config),
-            "integrator": {"type": "path", "max_depth": config.max_depth, "hide_emitters": True,
-                           "rfilter": "box", "sampler": renderer.sampler, "spp_used": renderer.spp_used},
-            "splits": {s: len(cams[s]) for s in SPLITS},
-            "line_types": list(LINE_TYPES) if lines else [],
-        }
-        _write_json(tmp / "meta.json", meta)
-        _commit(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    check_writable(out.parent, "OUT", out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with output_lock(out, "OUT"):
+        _check_out(out, overwrite, scene_path)  # again: another process may have written it meanwhile
+        tmp = _prepare_out(out)
+        try:
+            _render_dataset(scene_path, tmp, config, lines)
+            _commit(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
     return out
+
+
+def _render_dataset(scene_path: Path, tmp: Path, config: DatasetConfig, lines: bool) -> None:
+    """Render every view and file of the dataset into the folder ``tmp``."""
+    from .exr import write_exr
+    from .lights import scene_lights, write_lights
+    from .groundtruth import ViewRenderer, load_scene, material_table, render_gt
+
+    scene = load_scene(scene_path)
+    if lines:
+        from npr_mi.data.gt_lines import mesh_lines
+    materials = material_table(scene)
+    lights = scene_lights(scene, out_dir=tmp, scene_dir=scene_path.parent)
+    write_lights(tmp / "lights.json", lights)
+    renderer = ViewRenderer(scene, spp=config.spp, max_depth=config.max_depth)
+
+    cams = {s: config.cameras(s, bbox=scene.bbox()) for s in SPLITS}
+    bar = progress(total=sum(len(c) for c in cams.values()), desc=f"dataset {scene_path.stem}", unit="view")
+    for split in SPLITS:
+        (tmp / split).mkdir()
+        frames = []
+        for i, cam in enumerate(cams[split]):
+            stem = f"{split}/r_{i}"
+            rgba = renderer.render(cam, seed=_view_seed(config.seed, split, i))
+            write_rgba_png(tmp / f"{stem}.png", rgba)
+            gt = render_gt(scene, cam, materials)
+            frame = {"file_path": f"./{stem}", "transform_matrix": cam.c2w.tolist(), "gt": f"./{stem}_gt.exr"}
+            if lines:
+                lm = mesh_lines(scene, cam, crease_deg=config.crease_deg)
+                frame["lines"] = {}
+                for t in LINE_TYPES:
+                    _write_mask_png(tmp / f"{stem}_{t}.png", lm[t])
+                    frame["lines"][t] = f"./{stem}_{t}.png"
+                if "depth" in lm:
+                    gt["line_depth"] = np.nan_to_num(np.asarray(lm["depth"], dtype=np.float32), nan=0.0)
+            write_exr(tmp / f"{stem}_gt.exr", gt)
+            frames.append(frame)
+            bar.update(1)
+        _write_json(tmp / f"transforms_{split}.json", {
+            "camera_angle_x": float(np.radians(config.fov_deg)), "w": config.res, "h": config.res,
+            "frames": frames})
+    bar.close()
+
+    bb = scene.bbox()
+    meta = {
+        "format": FORMAT, "version": VERSION, "scene": scene_path.stem,
+        "scene_file": str(scene_path.resolve()), "scene_sha256": _sha256(scene_path),
+        "bbox": [[float(x) for x in bb.min], [float(x) for x in bb.max]],
+        "all_diffuse": all(m["diffuse"] for m in materials),
+        "materials": [{k: v for k, v in m.items() if k != "index"} for m in materials],
+        "background": "transparent",
+        "settings": asdict(config),
+        "integrator": {"type": "path", "max_depth": config.max_depth, "hide_emitters": True,
+                       "rfilter": "box", "sampler": renderer.sampler, "spp_used": renderer.spp_used},
+        "splits": {s: len(cams[s]) for s in SPLITS},
+        "line_types": list(LINE_TYPES) if lines else [],
+    }
+    _write_json(tmp / "meta.json", meta)
 
 
 def dataset_matches(path, scene_path, config: DatasetConfig) -> bool:
@@ -408,209 +428,3 @@ def dataset_matches(path, scene_path, config: DatasetConfig) -> bool:
         return bool(ok) and all((path / f"transforms_{s}.json").is_file() for s in SPLITS)
     except (OSError, ValueError):
         return False
-
-
-# ---------------------------------------------------------------- reading ---
-@dataclass
-class Dataset:
-    """One split of a dataset.
-
-    Attributes
-    ----------
-    cameras : list of Camera
-    images : (N, H, W, 4) float32
-        Linear RGB and straight alpha.
-    gt : list of dict or None
-        Per view ``albedo`` (H, W, 3), ``depth``, ``normal`` (H, W, 3),
-        ``roughness``, ``mask`` (H, W) float32, ``line_depth`` when present,
-        and the line maps ``silhouette``, ``crease``, ``border`` (H, W) bool;
-        None for a dataset without ground truth.
-    lights : list of dict or None
-        ``lights.json`` (see :mod:`npr_mi.data.lights`), None when absent.
-    meta : dict
-        ``meta.json`` (empty for a plain NeRF dataset), plus ``split`` and ``path``.
-    file_paths : list of str
-        The frames' ``file_path`` entries.
-    """
-
-    cameras: list
-    images: np.ndarray
-    gt: list | None
-    lights: list | None
-    meta: dict
-    file_paths: list = field(default_factory=list)
-
-    def __len__(self) -> int:
-        return len(self.cameras)
-
-    @property
-    def height(self) -> int:
-        return int(self.images.shape[1])
-
-    @property
-    def width(self) -> int:
-        return int(self.images.shape[2])
-
-    def gt_stack(self, name: str) -> np.ndarray:
-        """Ground-truth layer ``name`` of every view stacked: (N, H, W[, C])."""
-        if self.gt is None:
-            raise ValueError("gt: this dataset has no ground truth")
-        if name not in self.gt[0]:
-            raise ValueError(f"name: no ground-truth layer {name!r} (have {sorted(self.gt[0])})")
-        return np.stack([g[name] for g in self.gt])
-
-
-def _resolve(root: Path, rel: str, exts=(".png",)) -> Path:
-    p = root / rel
-    if p.suffix.lower() in (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff") and p.is_file():
-        return p
-    for e in exts + (".png", ".jpg", ".jpeg", ".exr"):
-        q = p.with_name(p.name + e)
-        if q.is_file():
-            return q
-    return p if p.suffix else p.with_name(p.name + exts[0])
-
-
-def _read_transforms(path: Path) -> dict:
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such file")
-    try:
-        tf = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
-    except UnicodeDecodeError:
-        raise DatasetError(f"{path}: not valid JSON (not UTF-8 text)") from None
-    if not isinstance(tf, dict):
-        raise DatasetError(f"{path}: expected a JSON object with 'camera_angle_x' and 'frames'")
-    if "camera_angle_x" not in tf and not ("fl_x" in tf and "w" in tf):
-        raise DatasetError(f"{path}: missing 'camera_angle_x'")
-    frames = tf.get("frames")
-    if not isinstance(frames, list) or not frames:
-        raise DatasetError(f"{path}: missing or empty 'frames'")
-    for i, fr in enumerate(frames):
-        if not isinstance(fr, dict) or "file_path" not in fr:
-            raise DatasetError(f"{path}: frames[{i}] lacks 'file_path'")
-        m = fr.get("transform_matrix")
-        try:
-            ok = np.asarray(m, dtype=np.float64).shape == (4, 4) and np.all(np.isfinite(m))
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            raise DatasetError(f"{path}: frames[{i}].transform_matrix is not a finite 4x4 matrix")
-    return tf
-
-
-def load_dataset(path, split: str = "train", gt: bool = True) -> Dataset:
-    """Read one split of an npr-mi dataset or of a plain NeRF-synthetic / Blender dataset.
-
-    Parameters
-    ----------
-    path : str or Path
-        The dataset folder (holding ``transforms_<split>.json``).
-    split : str
-        'train', 'test', 'val', ...
-    gt : bool
-        Read the ground truth when present.
-
-    Returns
-    -------
-    Dataset
-
-    Raises
-    ------
-    DatasetError (a ValueError)
-        A missing, corrupt or incomplete ``transforms_<split>.json``, a
-        missing or unreadable image, images of differing sizes or of a size
-        other than the json's ``w``/``h``; the message names the file.
-    """
-    root = Path(path)
-    if not root.is_dir():
-        raise DatasetError(f"{root}: no such dataset folder")
-    if not isinstance(split, str) or not split:
-        raise ValueError(f"split: expected a split name, got {split!r}")
-    tf_path = root / f"transforms_{split}.json"
-    tf = _read_transforms(tf_path)
-
-    images, cams, gts, fps = [], [], [], []
-    size = (int(tf["h"]), int(tf["w"])) if "w" in tf and "h" in tf else None
-    any_gt = False
-    for i, fr in enumerate(tf["frames"]):
-        img_path = _resolve(root, fr["file_path"])
-        if not img_path.is_file():
-            raise DatasetError(f"{img_path}: image of {tf_path.name} frames[{i}] not found")
-        img = read_image(img_path)
-        if size is None:
-            size = img.shape[:2]
-        if img.shape[:2] != tuple(size):
-            raise DatasetError(f"{img_path}: image is {img.shape[1]}x{img.shape[0]}, "
-                               f"expected {size[1]}x{size[0]} like the rest of {tf_path.name}")
-        h, w = img.shape[:2]
-        if "camera_angle_x" in tf:
-            fov_x = float(tf["camera_angle_x"])
-        else:
-            fov_x = 2.0 * np.arctan(0.5 * float(tf["w"]) / float(tf["fl_x"]))
-        try:
-            cams.append(Camera(np.asarray(fr["transform_matrix"], dtype=np.float64), w, h, fov_x))
-        except ValueError as e:
-            raise DatasetError(f"{tf_path}: frames[{i}]: {e}") from None
-        images.append(img)
-        fps.append(fr["file_path"])
-        g = None
-        if gt and fr.get("gt"):
-            g = _read_gt(root, fr, (h, w), tf_path, i)
-            any_gt = True
-        gts.append(g)
-    if any_gt and any(g is None for g in gts):
-        raise DatasetError(f"{tf_path}: some frames have ground truth and others do not")
-
-    lights = None
-    if (root / "lights.json").is_file():
-        from .lights import read_lights
-
-        try:
-            lights = read_lights(root / "lights.json")
-        except ValueError as e:
-            raise DatasetError(str(e)) from None
-    meta = {}
-    if (root / "meta.json").is_file():
-        try:
-            meta = json.loads((root / "meta.json").read_text())
-        except json.JSONDecodeError as e:
-            raise DatasetError(f"{root / 'meta.json'}: not valid JSON ({e.msg} at line {e.lineno})") from None
-    meta = {**meta, "split": split, "path": str(root)}
-    return Dataset(cameras=cams, images=np.stack(images).astype(np.float32), gt=gts if any_gt else None,
-                   lights=lights, meta=meta, file_paths=fps)
-
-
-def _read_gt(root: Path, fr: dict, size, tf_path: Path, i: int) -> dict:
-    import imageio.v3 as iio
-
-    from .exr import read_exr
-
-    p = root / fr["gt"]
-    try:
-        layers = read_exr(p)
-    except FileNotFoundError:
-        raise DatasetError(f"{p}: ground truth of {tf_path.name} frames[{i}] not found") from None
-    except ValueError as e:
-        raise DatasetError(str(e)) from None
-    for name in GT_LAYERS:
-        if name not in layers:
-            raise DatasetError(f"{p}: missing layer {name!r}")
-    g = {}
-    for name, a in layers.items():
-        if a.shape[:2] != tuple(size):
-            raise DatasetError(f"{p}: layer {name!r} is {a.shape[1]}x{a.shape[0]}, expected {size[1]}x{size[0]}")
-        g[name] = a.astype(np.float32)
-    for t, rel in (fr.get("lines") or {}).items():
-        lp = root / rel
-        try:
-            m = iio.imread(lp)
-        except Exception:
-            raise DatasetError(f"{lp}: line map of {tf_path.name} frames[{i}] missing or unreadable") from None
-        if m.ndim == 3:
-            m = m[..., 0]
-        if m.shape != tuple(size):
-            raise DatasetError(f"{lp}: line map is {m.shape[1]}x{m.shape[0]}, expected {size[1]}x{size[0]}")
-        g[t] = m > 127
-    return g

@@ -27,7 +27,7 @@ SMOOTH_CLASSES = ("SmoothConductor", "SmoothDielectric", "SmoothPlastic", "ThinD
 
 
 def load_scene(path, **params):
-    """Load a Mitsuba XML scene that contains at least one shape.
+    """Load a Mitsuba XML scene that contains at least one shape and one emitter.
 
     Parameters
     ----------
@@ -45,8 +45,8 @@ def load_scene(path, **params):
     FileNotFoundError
         ``path`` does not exist.
     ValueError
-        Mitsuba rejects the file, or the scene has no shape.  The message
-        names the file.
+        Mitsuba rejects the file, the scene has no shape, no emitter, or shapes
+        without extent.  The message names the file.
     """
     import mitsuba as mi
 
@@ -61,6 +61,13 @@ def load_scene(path, **params):
         raise ValueError(f"{path}: Mitsuba cannot load this scene: {reason}") from None
     if len(scene.shapes()) == 0:
         raise ValueError(f"{path}: the scene has no shape (mesh) to render")
+    if len(scene.emitters()) == 0:
+        raise ValueError(f"{path}: the scene has no emitter (light): every view would be black")
+    bb = scene.bbox()
+    lo, hi = np.array(bb.min, dtype=np.float64), np.array(bb.max, dtype=np.float64)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.max(hi - lo) > 0):
+        raise ValueError(f"{path}: the scene's shapes have no extent "
+                         f"(bounding box {lo.tolist()} .. {hi.tolist()})")
     return scene
 
 
@@ -83,7 +90,8 @@ def bsdf_info(bsdf) -> dict:
     inner = cls
     if cls.startswith("TwoSided"):
         # the front-side BSDF of a two-sided wrapper decides
-        inner = str(bsdf).split("brdf[0] = ")[-1].split("[")[0].strip() or cls
+        # the class name only ("Principled BSDF :\n  base_color: ..." -> "Principled")
+        inner = (str(bsdf).split("brdf[0] = ")[-1].split("[")[0].split()[:1] or [cls])[0]
     diffuse = inner in DIFFUSE_CLASSES or (cls.startswith("TwoSided") and "Diffuse" in inner)
     if diffuse:
         rough = 1.0
@@ -248,8 +256,9 @@ def render_gt(scene, camera: Camera, materials: list[dict] | None = None) -> dic
     o, d = camera.rays()
     o = o.reshape(-1, 3).astype(np.float32)
     d = d.reshape(-1, 3).astype(np.float32)
-    ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, i]) for i in range(3))),
-                   mi.Vector3f(*(mi.Float(d[:, i]) for i in range(3))))
+    from npr_mi.jit import upload
+
+    ray = mi.Ray3f(upload(o, mi.Point3f), upload(d, mi.Vector3f))
     si = scene.ray_intersect(ray)
     valid = si.is_valid()
     bsdf = si.bsdf(ray)

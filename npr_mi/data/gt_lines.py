@@ -346,9 +346,10 @@ def _visible(scene, origin: np.ndarray, pos: np.ndarray, rel_tol: float, abs_tol
     maxt = t - (rel_tol * t + abs_tol)
     n = len(pos)
     o = np.broadcast_to(origin.astype(np.float32), (n, 3))
-    ray = mi.Ray3f(mi.Point3f(*(mi.Float(np.ascontiguousarray(o[:, i])) for i in range(3))),
-                   mi.Vector3f(*(mi.Float(d[:, i].astype(np.float32)) for i in range(3))))
-    ray.maxt = mi.Float(np.maximum(maxt, 0.0).astype(np.float32))
+    from npr_mi.jit import upload
+
+    ray = mi.Ray3f(upload(o, mi.Point3f), upload(d, mi.Vector3f))
+    ray.maxt = upload(np.maximum(maxt, 0.0))
     blocked = scene.ray_test(ray, True)
     blocked = np.asarray(dr.detach(blocked), dtype=bool)
     return ~blocked & (maxt > 0)
@@ -459,9 +460,13 @@ def mesh_lines(scene, camera, crease_deg: float = 30.0, *, samples_per_pixel: fl
             seg_a.append(poly[0])
             seg_b.append(poly[1])
             seg_type.append(np.zeros(len(poly[0]), np.int8))
+    H, W = camera.height, camera.width
+    if not seg_a:  # no contour in view (e.g. the camera inside a sphere): no lines
+        none = np.zeros((H, W), bool)
+        return {"silhouette": none, "crease": none.copy(), "border": none.copy(),
+                "depth": np.full((H, W), np.nan, np.float32)}
     pa, pb, stype = np.concatenate(seg_a), np.concatenate(seg_b), np.concatenate(seg_type)
 
-    H, W = camera.height, camera.width
     pos, seg, pix = _sample_segments(pa, pb, camera, k)
     vis = _visible(scene, origin, pos, float(rel_tol), float(abs_tol))
     depth_s = np.linalg.norm(pos - origin[None, :], axis=1)

@@ -147,19 +147,59 @@ def scene_lights(scene, out_dir=None, scene_dir=None) -> list[dict]:
     return lights
 
 
+def _finite_vector(v, n: int) -> bool:
+    if not isinstance(v, list) or len(v) != n:
+        return False
+    return all(isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(float(x))
+               if not isinstance(x, int) or abs(x) < 2 ** 63 else False for x in v)
+
+
+_VECTORS = {"direction": 3, "position": 3}
+_COLOURS = ("irradiance", "intensity", "radiance")
+
+
 def validate_lights(lights, where: str = "lights") -> list[dict]:
-    """Check a list of light dicts; raise ``ValueError`` naming ``where`` and the entry."""
+    """Check a list of light dicts; raise ``ValueError`` naming ``where`` and the entry.
+
+    Besides the keys of each type (module docstring), positions and directions
+    must be 3 finite numbers (a direction non-zero), colours 3 finite numbers
+    >= 0 (null only for ``area``, ``spot`` and ``other`` lights, which the fit
+    does not model), an envmap's ``scale`` a finite number, ``to_world`` a
+    finite 4×4 matrix and ``filename`` a string or null.
+    """
     if not isinstance(lights, list):
         raise ValueError(f"{where}: expected a list of lights, got {type(lights).__name__}")
     need = {"directional": ("direction", "irradiance"), "point": ("position", "intensity"),
             "constant": ("radiance",), "envmap": ("filename", "scale", "to_world"),
             "spot": ("position", "direction", "intensity"), "area": ("shape",), "other": ()}
     for i, d in enumerate(lights):
-        if not isinstance(d, dict) or d.get("type") not in need:
+        t = d.get("type") if isinstance(d, dict) else None
+        if not isinstance(t, str) or t not in need:
             raise ValueError(f"{where}[{i}]: expected a dict with 'type' in {LIGHT_TYPES}")
-        for k in need[d["type"]]:
+        for k in need[t]:
             if k not in d:
-                raise ValueError(f"{where}[{i}]: {d['type']} light lacks {k!r}")
+                raise ValueError(f"{where}[{i}]: {t} light lacks {k!r}")
+        for k, n in _VECTORS.items():
+            if k in d and not _finite_vector(d[k], n):
+                raise ValueError(f"{where}[{i}].{k}: expected {n} finite numbers")
+        if "direction" in d and not np.linalg.norm(np.asarray(d["direction"], np.float64)) > 1e-12:
+            raise ValueError(f"{where}[{i}].direction: must be a non-zero vector")
+        for k in _COLOURS:
+            if k not in d or (d[k] is None and t in ("area", "spot", "other")):
+                continue
+            if not _finite_vector(d[k], 3) or min(float(x) for x in d[k]) < 0:
+                raise ValueError(f"{where}[{i}].{k}: expected 3 finite numbers >= 0 (linear RGB)")
+        if t == "envmap":
+            if d["filename"] is not None and not isinstance(d["filename"], str):
+                raise ValueError(f"{where}[{i}].filename: expected a file name or null")
+            if not _finite_vector([d["scale"]], 1):
+                raise ValueError(f"{where}[{i}].scale: expected a finite number")
+            m = d["to_world"]
+            if not (isinstance(m, list) and len(m) == 4 and all(_finite_vector(r, 4) for r in m)):
+                raise ValueError(f"{where}[{i}].to_world: expected a finite 4x4 matrix")
+        for k in ("cutoff_angle", "beam_width"):
+            if k in d and not _finite_vector([d[k]], 1):
+                raise ValueError(f"{where}[{i}].{k}: expected a finite number of degrees")
     return lights
 
 
@@ -174,11 +214,10 @@ def write_lights(path, lights: list[dict]) -> Path:
 
 def read_lights(path) -> list[dict]:
     """Read and validate a ``lights.json``; errors name the file."""
+    from .parsers.common import read_json
+
     path = Path(path)
-    try:
-        lights = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})")
+    lights = read_json(path, list, "a JSON list of lights")
     return validate_lights(lights, where=str(path))
 
 

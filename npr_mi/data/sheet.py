@@ -5,15 +5,10 @@ from pathlib import Path
 
 import numpy as np
 
+from npr_mi.images import encode_srgb as _srgb
 from npr_mi.utils import atomic_path
 
 COLUMNS = ("rgb", "albedo", "depth", "normal", "roughness", "lines")
-
-
-def _srgb(x: np.ndarray) -> np.ndarray:
-    import colour
-
-    return np.asarray(colour.cctf_encoding(np.clip(np.nan_to_num(x), 0, 1), function="sRGB"), dtype=np.float32)
 
 
 def view_panels(image: np.ndarray, gt: dict | None) -> dict[str, np.ndarray]:

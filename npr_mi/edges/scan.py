@@ -54,7 +54,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from npr_mi.jit import aligned
+from npr_mi.field.grid import ray_box_np
+from npr_mi.jit import upload
 
 _NONE = 0xFFFFFFFF
 
@@ -194,13 +195,8 @@ def _view_rays(camera_or_sensor):
 
 def _slab(o, d, lo, hi):
     """Ray/box entry and exit distances (numpy, vectorised); exit < entry where missed."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / np.where(d == 0, 1e-30, d)
-        t0 = (lo - o) * inv
-        t1 = (hi - o) * inv
-    tn = np.max(np.minimum(t0, t1), axis=-1)
-    tf = np.min(np.maximum(t0, t1), axis=-1)
-    return np.maximum(tn, 0.0), tf
+    tn, tf, _ = ray_box_np(lo, hi, o, d)
+    return tn, tf
 
 
 def occupied_box(field, threshold: float, strict: bool = False):
@@ -232,7 +228,7 @@ def _owned(cls, a, dtype):
     Arrays wrapping numpy buffers may be unaligned, which changes the generated kernel and
     defeats the kernel cache from one call to the next.
     """
-    x = dr.copy(cls(aligned(np.asarray(a).reshape(-1), dtype)))
+    x = dr.copy(upload(a, cls, dtype))
     dr.eval(x)
     return x
 
@@ -327,11 +323,15 @@ def _classify(words, first, h, w, n_slices, n_words):
 
 
 # ----------------------------------------------------------------------------- API ---
-def scan(field, camera_or_sensor, mode: str = "opacity", sigma_min: float = 10.0, A_min: float = 0.6,
-         alpha_min: float = 0.1, step: float | None = None, n_slices: int | None = None,
-         alpha_length: float | str | None = None, sigma_eps: float = 1e-4, skip_empty: bool = True,
+def scan(field, camera_or_sensor, mode: str | None = None, sigma_min: float | None = None,
+         A_min: float | None = None, alpha_min: float | None = None, step: float | None = None,
+         n_slices: int | None = None, alpha_length: float | str | None = None,
+         sigma_eps: float | None = None, skip_empty: bool | None = None,
          config: ScanConfig | None = None) -> ScanResult:
     """Silhouettes of a density field seen from one camera, by slicing it in depth.
+
+    Every keyword left at None takes its :class:`ScanConfig` default (the one
+    place the defaults are written).
 
     Parameters
     ----------
@@ -342,11 +342,11 @@ def scan(field, camera_or_sensor, mode: str = "opacity", sigma_min: float = 10.0
     mode : {"opacity", "sigma"}
         Accumulated-opacity slicing (Eq. 7–10) or density slicing (Eq. 6).
     sigma_min : float
-        Density threshold of ``mode="sigma"`` (per world unit, default 10).
+        Density threshold of ``mode="sigma"`` (per world unit).
     A_min : float
-        Accumulated opacity at which a ray first counts as occupied, in [0, 1] (default 0.6).
+        Accumulated opacity at which a ray first counts as occupied, in [0, 1].
     alpha_min : float
-        The ray stays occupied while ``α > alpha_min · A`` (default 0.1).
+        The ray stays occupied while ``α > alpha_min · A``.
     step : float, optional
         Slice spacing (world units).  Default: half the smallest voxel size.
     n_slices : int, optional
@@ -365,9 +365,13 @@ def scan(field, camera_or_sensor, mode: str = "opacity", sigma_min: float = 10.0
     ScanResult
         Silhouette map and the depth of each silhouette point (plus coverage and statistics).
     """
-    cfg = config if config is not None else ScanConfig(mode, float(sigma_min), float(A_min),
-                                                       float(alpha_min), step, n_slices,
-                                                       alpha_length, float(sigma_eps), bool(skip_empty))
+    if config is None:
+        num = lambda x: None if x is None else float(x)  # noqa: E731
+        given = dict(mode=mode, sigma_min=num(sigma_min), A_min=num(A_min), alpha_min=num(alpha_min), step=step,
+                     n_slices=n_slices, alpha_length=alpha_length, sigma_eps=num(sigma_eps),
+                     skip_empty=None if skip_empty is None else bool(skip_empty))
+        config = ScanConfig(**{k: v for k, v in given.items() if v is not None})
+    cfg = config
     cfg.validate()
     o, d, h, w = _view_rays(camera_or_sensor)
     n = h * w

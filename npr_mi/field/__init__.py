@@ -1,2 +1,3 @@
-"""Voxel-grid radiance fields: grids, sampling, save/load, fitting."""
+"""Voxel-grid radiance fields: the one Field (grids, queries, normals), its quadrature, AOV march,
+shading state and save/load."""
 from .grid import Field  # noqa: F401

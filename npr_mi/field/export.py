@@ -9,6 +9,10 @@ from ..utils import atomic_path
 from .grid import Field
 
 
+#: File name extensions :func:`export_mesh` writes (the format follows the extension).
+MESH_FORMATS = (".ply", ".obj", ".glb", ".off", ".stl")
+
+
 def auto_level(sigma: np.ndarray, voxel_size=None, fitted: bool = False) -> float:
     """The iso-level used by ``level="auto"``.
 
@@ -134,17 +138,27 @@ def export_mesh(field: Field, path, level: float | str = "auto") -> dict:
     """Write the field's iso-surface as a PLY (or OBJ/GLB, by extension) with sRGB vertex colours.
 
     Written atomically.  Returns a summary ``{"vertices", "faces", "level", "path"}``.
+
+    Raises
+    ------
+    ValueError
+        An unsupported extension, ``path`` a folder or in a location that
+        cannot be written (checked before the surface is extracted), or a
+        level outside the density range; the message names the file or argument.
     """
-    import colour
     import trimesh
+
+    from npr_mi.images import to_uint8
+
+    from ..utils import check_output
 
     path = Path(path)
     ext = path.suffix.lower()
-    if ext not in (".ply", ".obj", ".glb", ".off", ".stl"):
-        raise ValueError(f"{path}: unsupported mesh format {ext!r} (use .ply, .obj, .glb, .off or .stl)")
+    if ext not in MESH_FORMATS:
+        raise ValueError(f"{path}: unsupported mesh format {ext!r} (use {', '.join(MESH_FORMATS)})")
+    check_output(path, "mesh")  # a folder in the way, or a location that cannot be written: before the work
     v, f, c, lvl = field_mesh(field, level)
-    srgb = np.clip(colour.cctf_encoding(np.clip(c, 0.0, 1.0), function="sRGB"), 0.0, 1.0)
-    rgba = np.concatenate([np.round(srgb * 255), np.full((len(v), 1), 255)], axis=1).astype(np.uint8)
+    rgba = np.concatenate([to_uint8(c), np.full((len(v), 1), 255, np.uint8)], axis=1)
     mesh = trimesh.Trimesh(vertices=v, faces=f, vertex_colors=rgba, process=False)
     with atomic_path(path) as tmp:
         mesh.export(str(tmp), file_type=ext[1:])

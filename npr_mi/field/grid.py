@@ -6,7 +6,10 @@ Storage convention: numpy arrays indexed ``[z, y, x(, c)]`` (the layout of
 trilinear with clamped borders and return 0 density outside the box.
 Dr.Jit textures are built lazily and cached; call :meth:`Field.invalidate`
 after changing a numpy grid in place, or :meth:`Field.bind` to read a grid
-from a Dr.Jit tensor (e.g. a grad-enabled optimisation variable) instead.
+from a Dr.Jit tensor instead: the fit binds its grad-enabled optimisation
+variables, so the grids it optimises are read by the very queries every
+renderer, the scan and export use.  The one σ rule: :func:`sanitize_sigma`
+(numpy) and :func:`clamp_sigma` (Dr.Jit) clamp to ``[0, SIGMA_MAX]``.
 
 Robustness: σ is read texel by texel as ``min(fmax(σ, 0), SIGMA_MAX)`` before
 interpolation, so NaN, negative and ±inf texels give finite densities and
@@ -54,6 +57,51 @@ def sanitize_sigma(sigma: np.ndarray) -> np.ndarray:
     """σ with NaN and negatives set to 0 and values clamped to ``[0, SIGMA_MAX]`` (float32)."""
     s = np.nan_to_num(np.asarray(sigma, dtype=np.float32), nan=0.0, posinf=SIGMA_MAX, neginf=0.0)
     return np.clip(s, 0.0, SIGMA_MAX).astype(np.float32)
+
+
+def clamp_sigma(v):
+    """The same rule on Dr.Jit values (texels, tensors): ``min(fmax(σ, 0), SIGMA_MAX)``.
+
+    ``dr.fmax`` maps NaN to 0 (``dr.maximum`` would keep it); +inf becomes :data:`SIGMA_MAX`.
+    """
+    return dr.minimum(dr.fmax(v, 0.0), SIGMA_MAX)
+
+
+def ray_box(bbox_min, bbox_max, o, d):
+    """Entry/exit distances of Dr.Jit rays ``(o, d)`` with a box, and whether they hit it.
+
+    ``t0`` is clamped to 0 (rays starting inside the box enter at their origin).  Rays with
+    a non-finite origin or direction, and rays that miss or only touch the box, report
+    ``hit = False`` with ``t0 = t1 = 0``.
+
+    Returns
+    -------
+    t0, t1 : mi.Float
+    hit : mi.Bool
+    """
+    bbox = mi.ScalarBoundingBox3f(np.asarray(bbox_min, np.float64).tolist(),
+                                  np.asarray(bbox_max, np.float64).tolist())
+    hit, t0, t1 = bbox.ray_intersect(mi.Ray3f(mi.Point3f(o), mi.Vector3f(d)))
+    t0 = dr.fmax(t0, 0.0)
+    hit = hit & (t1 > t0) & dr.isfinite(t0) & dr.isfinite(t1)
+    return dr.select(hit, t0, 0.0), dr.select(hit, t1, 0.0), hit
+
+
+def ray_box_np(bbox_min, bbox_max, o, d):
+    """:func:`ray_box` on numpy rays ``(..., 3)``: ``(t0, t1, hit)``, ``t0`` clamped to 0.
+
+    Axis-parallel rays (a zero direction component) are handled by a ±1e30 slope.
+    """
+    lo, hi = np.asarray(bbox_min, np.float64), np.asarray(bbox_max, np.float64)
+    o, d = np.asarray(o, np.float64), np.asarray(d, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv = 1.0 / np.where(d == 0, 1e-30, d)
+        ta = (lo - o) * inv
+        tb = (hi - o) * inv
+    t0 = np.maximum(np.max(np.minimum(ta, tb), axis=-1), 0.0)
+    t1 = np.min(np.maximum(ta, tb), axis=-1)
+    hit = np.isfinite(t0) & np.isfinite(t1) & (t1 > t0)
+    return t0, t1, hit
 
 
 @dataclass
@@ -243,7 +291,7 @@ class Field:
         tex = self.texture("sigma")
         zr, yr, xr = (int(s) for s in tex.shape[:3])
         texels = tex.eval_fetch(u, active=active)
-        c = [dr.minimum(dr.fmax(t[0], 0.0), SIGMA_MAX) for t in texels]  # order: bit0 x, bit1 y, bit2 z
+        c = [clamp_sigma(t[0]) for t in texels]  # order: bit0 x, bit1 y, bit2 z
         pos = mi.Vector3f(u.x * xr, u.y * yr, u.z * zr) - 0.5
         f = pos - dr.floor(pos)
         fx, fy, fz = f.x, f.y, f.z
@@ -297,7 +345,7 @@ class Field:
         g = mi.Vector3f(g[0][0] / ext[0], g[0][1] / ext[1], g[0][2] / ext[2])
         g = dr.select(dr.isfinite(g), g, 0.0)
         vox = float(np.min(self.extent / np.array(self.grid_shape("sigma")[::-1], dtype=np.float64)))
-        v = dr.minimum(dr.fmax(dr.abs(v[0]), 0.0), SIGMA_MAX)
+        v = clamp_sigma(dr.abs(v[0]))
         flat = dr.max(dr.abs(g)) * vox <= 1e-5 * v
         return dr.select(active & ~flat, g, 0.0)
 
@@ -352,8 +400,4 @@ class Field:
         Rays with non-finite origin or direction, and rays that miss or only
         touch the box, report ``hit = False``.
         """
-        bbox = mi.ScalarBoundingBox3f(self.bbox_min.tolist(), self.bbox_max.tolist())
-        hit, t0, t1 = bbox.ray_intersect(mi.Ray3f(o, d))
-        t0 = dr.fmax(t0, 0.0)
-        hit = hit & (t1 > t0) & dr.isfinite(t0) & dr.isfinite(t1)
-        return dr.select(hit, t0, 0.0), dr.select(hit, t1, 0.0), hit
+        return ray_box(self.bbox_min, self.bbox_max, o, d)

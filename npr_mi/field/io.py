@@ -119,6 +119,8 @@ def load_field(path) -> Field:
         meta = json.loads(meta_txt)
         if not isinstance(meta, dict):
             raise ValueError("meta is not a JSON object")
+    except RecursionError:
+        raise FieldFileError(f"field file {path}: bad meta (nested too deeply)") from None
     except ValueError as e:
         raise FieldFileError(f"field file {path}: bad meta ({e})") from None
     try:

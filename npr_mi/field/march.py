@@ -1,5 +1,8 @@
 """AOV rendering of a :class:`~npr_mi.field.grid.Field`: one ray-marching kernel, arrays in and out.
 
+(Above 400 lines on purpose: the AOV conventions below, the one kernel with its occupancy
+skipping and symbolic branches, and the camera rays it is checked against are read together.)
+
 API summary
 -----------
 ``render_aovs(field, camera, aovs=AOVS, step=None, spp=1, seed=0, skip_empty=True,
@@ -25,18 +28,18 @@ Both :func:`render_aovs` and ``plugins/field_aov.py`` call :func:`march` and
 :func:`resolve`; there is no second implementation.  :func:`march` is
 differentiable: with a grad-enabled tensor bound to the field
 (:meth:`Field.bind`), it passes ``max_iterations`` to the loop so that
-``dr.backward`` works through it (the fitting integrator uses its own
-radiative-backpropagation march instead).
+``dr.backward`` works through it (the fitting integrator differentiates the same
+quadrature by radiative backpropagation instead).
 
 Model
 -----
-Each ray is clipped to the field's box, ``[t₀, t₁]``, and cut into
-``n = max(1, ⌈(t₁ − t₀) / step⌉)`` equal segments of length
-``δ = (t₁ − t₀) / n ≤ step`` (so a step larger than the box still gives one
-segment, and segments tile the chord exactly).  Segment ``k`` reads σ at
+The emission–absorption quadrature of :mod:`npr_mi.field.quadrature`, shared
+with the fitting integrator: each ray is clipped to the field's box,
+``[t₀, t₁]``, and cut into ``n = max(1, ⌈(t₁ − t₀) / step⌉)`` equal segments of
+length ``δ = (t₁ − t₀) / n ≤ step``.  Segment ``k`` reads σ at
 ``t₀ + (k + offset)·δ`` and is treated as homogeneous:
 ``αₖ = 1 − exp(−σₖδ)``, ``wₖ = Tₖ·αₖ``, ``Tₖ₊₁ = Tₖ·exp(−σₖδ)``.  Marching
-stops once ``T < 1e-3`` (:data:`T_MIN`) or the ray leaves the box.  Samples in
+stops once ``T < 1e-3`` (:data:`~npr_mi.field.quadrature.T_MIN`) or the ray leaves the box.  Samples in
 unoccupied cells of ``field.occupancy`` are skipped (the ray jumps to the
 first lattice sample past the cell, keeping the sample lattice).  A symbolic
 ``dr.while_loop`` runs the march; ``step`` enters as an opaque value (no
@@ -84,6 +87,7 @@ import mitsuba as mi
 import numpy as np
 
 from .normals import NORMAL_MODES, eval_normal_valid, face_forward, resolve_mode, safe_normalize
+from .quadrature import T_MIN, absorb, sample_distance, sample_offset, segments
 
 #: AOV names in their canonical order.
 AOVS = ("albedo", "depth", "normal", "roughness", "opacity")
@@ -91,9 +95,6 @@ AOVS = ("albedo", "depth", "normal", "roughness", "opacity")
 #: Film channel suffixes of each AOV (Mitsuba's ``aov`` integrator style).
 AOV_CHANNELS = {"albedo": ("R", "G", "B"), "depth": ("T",), "normal": ("X", "Y", "Z"),
                 "roughness": ("T",), "opacity": ("T",)}
-
-#: Rays stop once their transmittance drops below this.
-T_MIN = 1e-3
 
 #: Pixels with opacity at or below this are background.
 BG_OPACITY = 1e-6
@@ -242,11 +243,8 @@ def march(field, o: mi.Point3f, d: mi.Vector3f, aovs=AOVS, step=None, tmax=None,
     t0, t1, hit = field.ray_box(o, d)
     if tmax is not None:
         t1 = dr.minimum(t1, mi.Float(tmax))
-    step_o = dr.opaque(mi.Float, step)
-    chord = dr.fmax(t1 - t0, 0.0)
-    n = dr.select(hit & (chord > 0), dr.maximum(dr.ceil(chord / step_o), 1.0), 0.0)
-    delta = dr.select(n > 0, chord / dr.maximum(n, 1.0), 0.0)
-    off = dr.clip(mi.Float(offset), 0.0, 0.999999)
+    n, delta = segments(t0, t1, hit, dr.opaque(mi.Float, step))
+    off = sample_offset(offset)
     active = mi.Bool(active) & hit & (n > 0)
 
     occ = field.occupancy_array() if skip_empty else None
@@ -295,7 +293,7 @@ def march(field, o: mi.Point3f, d: mi.Vector3f, aovs=AOVS, step=None, tmax=None,
     def body(k, T, acc):
         acc = dict(acc)
         live = active & (k < n) & (T > T_MIN)
-        t_s = dr.fma(k + off, delta, t0)
+        t_s = sample_distance(t0, k, off, delta)
         p = dr.fma(d, t_s, o)
         k_next = k + 1.0
         if occ is not None:
@@ -320,8 +318,8 @@ def march(field, o: mi.Point3f, d: mi.Vector3f, aovs=AOVS, step=None, tmax=None,
         else:
             sigma = _branch(live, lambda p, m: field.eval_sigma(p, m), lambda p, m: mi.Float(0.0), p)
         tau = sigma * delta
-        tr = dr.exp(-tau)
-        w = dr.select(live, T * (1.0 - tr), 0.0)
+        w, tr = absorb(T, sigma, delta)
+        w = dr.select(live, w, 0.0)
         acc["w"] = acc["w"] + w
         if want_d:
             t_term = dr.fma(delta, k + _segment_mean(tau), t0)
@@ -416,9 +414,10 @@ def camera_rays(camera, spp: int = 1, seed: int = 0, jitter: bool = False):
     else:
         jx = mi.sample_tea_float32(idx, seed_o)
         jy = mi.sample_tea_float32(idx, seed_o + 1)
-    f = camera.focal
-    x = (mi.Float(col) + jx - op(0.5 * w)) * op(1.0 / f)
-    y = (op(0.5 * h) - mi.Float(row) - jy) * op(1.0 / f)
+    fx = camera.focal
+    fy, cx, cy = (getattr(camera, k, d) for k, d in (("fy", fx), ("cx", 0.5 * w), ("cy", 0.5 * h)))
+    x = (mi.Float(col) + jx - op(cx)) * op(1.0 / fx)
+    y = (op(cy) - mi.Float(row) - jy) * op(1.0 / fy)
     R = camera.c2w[:3, :3]
     d = mi.Vector3f(*(op(R[i, 0]) * x + op(R[i, 1]) * y - op(R[i, 2]) for i in range(3)))
     d = dr.normalize(d)  # |d| >= 1: never zero

@@ -13,6 +13,13 @@ Every normal formula of the field lives here:
   cubic B-spline of σ, smoother; ``"grid"``: the predicted normal grid;
   ``"auto"``: the grid when the field has one, else the cubic gradient).
 
+* :func:`central_difference_normal` — ``−∇σ/|∇σ|`` by central differences of
+  the trilinear σ one voxel apart (what the fit shades its grid stages with: six σ
+  reads, smoother across voxel faces than the exact trilinear gradient).
+* :func:`smoothed_normals` — a numpy normal *grid* from the gradient of the
+  blurred, saturated occupancy (what a fit stores; :func:`normal_blur_voxels`
+  gives its blur at a resolution).
+
   Measured on a voxelised sphere (32³, radius 0.6, tests/test_field_render.py):
   trilinear-gradient normals are ~10° off on average — the gradient is
   piecewise constant per voxel and bends where the stencil meets empty
@@ -23,8 +30,12 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
+from scipy import ndimage
 
 from npr_mi.jit import TINY, safe_normalize  # noqa: F401  (re-exported)
+
+from .grid import SIGMA_MAX
 
 NORMAL_MODES = ("auto", "gradient", "cubic", "grid")
 
@@ -84,3 +95,72 @@ def eval_normal_valid(field, p, fallback, active, mode: str) -> tuple[mi.Vector3
         _, g = field.eval_sigma_grad(p, active)
         return normal_from_gradient(g, fallback)
     raise ValueError(f"normals: expected one of gradient, cubic, grid, got {mode!r}")
+
+
+def central_difference_normal(field, p: mi.Point3f, fallback, active=True) -> mi.Vector3f:
+    """Unit normal ``−∇σ/|∇σ|`` at world points by central differences one voxel apart.
+
+    Each component is ``(σ(p + h_a e_a) − σ(p − h_a e_a)) / (2 h_a)`` with ``h_a`` the σ
+    voxel side along axis ``a``, σ read by :meth:`Field.eval_sigma` (so differentiable with
+    respect to a bound σ tensor).  Where ``|∇σ|² <= 1e-12`` the result is ``fallback``.
+    """
+    vs = field.voxel_size
+    g = []
+    for a in range(3):
+        h = [0.0, 0.0, 0.0]
+        h[a] = float(vs[a])
+        off = mi.ScalarVector3f(h)
+        s1 = field.eval_sigma(p + off, active)
+        s0 = field.eval_sigma(p - off, active)
+        g.append((s1 - s0) * float(0.5 / vs[a]))
+    grad = mi.Vector3f(g[0], g[1], g[2])
+    n2 = dr.squared_norm(grad)
+    n = -grad * dr.rsqrt(dr.fmax(n2, 1e-12))
+    return dr.select(n2 > 1e-12, n, fallback)
+
+
+def normal_blur_voxels(blur64: float, res: int) -> float:
+    """Blur (voxels of a ``res`` grid) of the same world width as ``blur64`` voxels of a 64³ grid."""
+    return float(blur64) * int(res) / 64.0
+
+
+def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = None) -> np.ndarray:
+    """Normal grid ``−∇(G_blur * o) / |∇(G_blur * o)|`` of the occupancy ``o = min(σ/σ_sat, 1)``.
+
+    Parameters
+    ----------
+    sigma : (Z, Y, X) array
+        Density grid (sanitised: NaN reads as 0, values clamped to ``[0, SIGMA_MAX]``).
+    blur : float
+        Standard deviation of the Gaussian, in voxels (0: no blur).
+    sigma_sat : float, optional
+        Density at which a voxel counts as fully occupied; ``None`` differentiates σ itself.
+
+    Returns
+    -------
+    (Z, Y, X, 3) float32 array
+        Unit normals (x, y, z), ``np.gradient`` of the blurred occupancy.
+
+    Notes
+    -----
+    A fitted σ ramps up behind the surface and then varies freely inside, where no image
+    constrains it; saturating at ``sigma_sat`` makes the ramp alone decide the normal.  On
+    spot (128³, blur 2) the test-view normal error fell from 7.6° (raw σ) to 5.7°
+    (``sigma_sat`` 20), on primitives (blur 1.5) from 9.0° to 6.9°.  The blur trades noise on
+    smooth surfaces against rounded creases.  Where the gradient vanishes the entry is zero
+    (renderers then fall back to −d).
+    """
+    if blur < 0:
+        raise ValueError(f"blur: must be >= 0, got {blur}")
+    if sigma_sat is not None and not sigma_sat > 0:
+        raise ValueError(f"sigma_sat: must be > 0, got {sigma_sat}")
+    s = np.nan_to_num(np.asarray(sigma, np.float64), nan=0.0, posinf=SIGMA_MAX, neginf=0.0)
+    s = np.clip(s, 0.0, SIGMA_MAX) if sigma_sat is None else np.clip(s / sigma_sat, 0.0, 1.0)
+    if blur > 0:
+        s = ndimage.gaussian_filter(s, blur, mode="nearest")
+    gz, gy, gx = np.gradient(s)
+    g = np.stack([gx, gy, gz], axis=-1)
+    n = np.linalg.norm(g, axis=-1, keepdims=True)
+    tiny = 1e-6 if sigma_sat is None else 1e-9
+    out = np.where(n > tiny, -g / np.maximum(n, tiny), 0.0)
+    return out.astype(np.float32)

@@ -1,9 +1,9 @@
 """Real spherical harmonics up to degree 2 and the Lambertian irradiance of an SH environment.
 
-Used for two things: the environment light estimated when a dataset has no
-light description (:func:`sh_irradiance`, after Ramamoorthi & Hanrahan 2001,
-"An efficient representation for irradiance environment maps"), and the
-view-dependent colour of the emissive baseline (:func:`sh_basis`).
+Used for the environment light estimated when a dataset has no light
+description (:func:`sh_irradiance`, after Ramamoorthi & Hanrahan 2001, "An
+efficient representation for irradiance environment maps"; :func:`sh_basis`
+is its basis).
 
 All functions work on Dr.Jit arrays (``mi.Vector3f``) and on numpy arrays of
 shape (..., 3) alike.

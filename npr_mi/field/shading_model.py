@@ -1,23 +1,24 @@
-"""The forward model of a field fit: what radiance a volume sample sends towards the camera.
+"""The shading state of a :class:`~npr_mi.field.grid.Field`: what radiance a sample sends to the camera.
 
-Two kinds:
+``c = ρ · (Σ_k E_k max(n·l_k, 0) V_k / π + L_a + E_sh(n) / π) + Σ_k f_s(n, l_k, ω_o; r) E_k max(n·l_k, 0) V_k``
 
-``shaded`` (inverse rendering)
-    ``c = ρ · (Σ_k E_k max(n·l_k, 0) V_k / π + L_a + E_sh(n) / π) + Σ_k f_s(n, l_k, ω_o; r) E_k max(n·l_k, 0) V_k``
-    with albedo ρ, normals ``n = −∇σ/|∇σ|`` (central differences of the
-    trilinear σ grid) or, once a ``normal`` grid parameter is set, the normalised
-    trilinear lookup of that learned grid (the normal-refinement stage), the dataset's lights ``k`` (directional irradiance or point
-    intensity / r²) shadowed by the transmittance ``V_k`` toward the light (a grid,
-    refreshed from the current σ), constant ambient radiance ``L_a`` (casts no
-    shadow, so no shadow grid), an optional SH environment ``E_sh`` for unknown
-    lights and a GGX specular lobe ``f_s`` driven by the roughness grid ``r`` with a
-    fixed Fresnel ``F0`` (only when the scene is not diffuse-only).
-``emissive`` (the ReLU-field baseline)
-    ``c = max(Σ_k Y_k(ω) c_k, 0)``: density plus spherical-harmonic colour, no light.
+with albedo ρ, σ, roughness ``r`` and (in the refinement stage) the normal grid all
+read through the field's own queries (:meth:`Field.eval_sigma` and friends: one
+sampling rule, one σ sanitiser); normals ``n`` either by central differences of σ
+(:func:`npr_mi.field.normals.central_difference_normal`) or, once
+:attr:`ShadingModel.use_normal_grid` is set, the normalised trilinear lookup of the
+field's normal grid; the dataset's lights ``k`` (directional irradiance or point
+intensity / r², see :func:`normalize_lights`) shadowed by the transmittance ``V_k``
+toward the light (a grid, refreshed from the current σ); constant ambient radiance
+``L_a`` (casts no shadow, so no shadow grid); an optional SH environment ``E_sh`` for
+unknown lights; and a GGX specular lobe ``f_s`` with a fixed Fresnel ``F0`` (only when
+the scene is not diffuse-only).
 
-Parameters are Dr.Jit tensors, read through ``mi.Texture3f`` (trilinear,
-clamped).  Densities are read as ``min(max(σ, 0), σ_max)`` so NaN, negative or
-infinite texels give finite samples.
+The fit optimises the field's grids through :meth:`Field.bind` (Dr.Jit tensors) and
+the light parameters held here; a fitted field carries this state in its ``meta``
+(lights, environment, background), from which :meth:`ShadingModel.from_field`
+rebuilds it.  :func:`render_rgb` renders the shaded field with the ``field_fit``
+integrator.
 """
 from __future__ import annotations
 
@@ -27,14 +28,14 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..jit import safe_normalize
-from .sh import sh_basis, sh_count, sh_irradiance
+from ..jit import aligned, safe_normalize, upload
+from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
+from .grid import Field, ray_box
+from .normals import central_difference_normal
+from .sh import sh_count, sh_irradiance
 
-#: Upper clamp of the density read from the grid (keeps σ·δ finite).
-SIGMA_MAX = 1e6
-
-GRID_PARAMS = ("sigma", "albedo", "roughness", "sh", "normal")
-KINDS = ("shaded", "emissive")
+#: Field grids a model's parameters may bind (everything else is a light parameter).
+GRID_PARAMS = ("sigma", "albedo", "roughness", "normal")
 
 
 def normalize_lights(lights) -> list[dict]:
@@ -42,15 +43,18 @@ def normalize_lights(lights) -> list[dict]:
 
     Accepts dicts ``{"type": "directional", "direction", "irradiance"}`` (``direction``
     is the direction the light travels, as in Mitsuba), ``{"type": "point",
-    "position", "intensity"}`` and ``{"type": "constant", "radiance"}``.  Returns
-    dicts with ``l`` (unit vector toward the light), ``E``, ``position``, ``I``,
-    ``L`` as numpy arrays.
+    "position", "intensity"}`` and ``{"type": "constant", "radiance"}`` (the types of
+    :data:`npr_mi.shading.lights.MODEL_LIGHT_TYPES`; ``ambient`` is read as
+    ``constant``).  Returns dicts with ``l`` (unit vector toward the light), ``E``,
+    ``position``, ``I``, ``L`` as numpy arrays.
     """
     out = []
     for i, L in enumerate(lights or []):
         if not isinstance(L, dict) or "type" not in L:
             raise ValueError(f"lights[{i}]: expected a dict with a 'type', got {L!r}")
-        t = L["type"]
+        t = "constant" if L["type"] == "ambient" else L["type"]
+        if t not in MODEL_LIGHT_TYPES:
+            raise ValueError(f"lights[{i}].type: unsupported light type {L['type']!r}")
         if t == "directional":
             d = np.asarray(L["direction"], np.float64).reshape(3)
             n = np.linalg.norm(d)
@@ -62,11 +66,9 @@ def normalize_lights(lights) -> list[dict]:
             pos = np.asarray(L["position"], np.float64).reshape(3)
             I = np.broadcast_to(np.asarray(L.get("intensity", 1.0), np.float64), (3,)).copy()
             out.append({"type": t, "position": pos, "I": I})
-        elif t in ("constant", "ambient"):
+        else:
             R = np.broadcast_to(np.asarray(L.get("radiance", 1.0), np.float64), (3,)).copy()
             out.append({"type": "constant", "L": R})
-        else:
-            raise ValueError(f"lights[{i}].type: unsupported light type {t!r}")
     return out
 
 
@@ -92,71 +94,93 @@ def ggx_specular(n, l, wo, rough, f0: float):
 
 
 class ShadingModel:
-    """Parameters and per-sample forward model of a fit.
+    """Lights, light parameters and shadow grids of a field, and its per-sample forward model.
 
     Parameters
     ----------
-    bbox_min, bbox_max : (3,) array
-        Box of the grids.
+    field : Field
+        The grids (bind Dr.Jit tensors with :meth:`set_params` to optimise them).
     lights : list of dict
         Dataset lights (see :func:`normalize_lights`); empty means unknown lights,
         which are then modelled by an SH environment (``env``) and optionally a
         directional ``sun``.
-    kind : {'shaded', 'emissive'}
     specular : bool
         Use the roughness grid and the GGX lobe.
     f0 : float
         Fresnel reflectance at normal incidence of the lobe.
     sh_degree : int
-        Degree of the SH environment (unknown lights) or of the emissive colour.
+        Degree of the SH environment (unknown lights).
     fit_sun : bool
         With unknown lights, add one fitted directional light.
     background : (3,) floats
         Radiance behind the volume.
     """
 
-    def __init__(self, bbox_min, bbox_max, lights=(), kind: str = "shaded", specular: bool = False,
-                 f0: float = 0.04, sh_degree: int = 2, fit_sun: bool = True,
-                 background=(1.0, 1.0, 1.0)):
-        if kind not in KINDS:
-            raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
-        self.bbox_min = np.asarray(bbox_min, np.float64).reshape(3)
-        self.bbox_max = np.asarray(bbox_max, np.float64).reshape(3)
-        if not np.all(self.bbox_max > self.bbox_min):
-            raise ValueError(f"bbox: max {self.bbox_max} must exceed min {self.bbox_min}")
-        self.kind = kind
+    def __init__(self, field: Field, lights=(), specular: bool = False, f0: float = 0.04,
+                 sh_degree: int = 2, fit_sun: bool = True, background=(1.0, 1.0, 1.0)):
+        if not isinstance(field, Field):
+            raise ValueError(f"field: expected a Field, got {type(field).__name__}")
+        self.field = field
         self.lights = normalize_lights(lights)
-        self.unknown_lights = kind == "shaded" and len(self.lights) == 0
-        self.specular = bool(specular) and kind == "shaded"
+        self.unknown_lights = len(self.lights) == 0
+        self.specular = bool(specular)
         self.f0 = float(f0)
         self.sh_degree = int(sh_degree)
         sh_count(self.sh_degree)
         self.fit_sun = bool(fit_sun) and self.unknown_lights
         self.background = tuple(float(b) for b in background)
         self.params: dict = {}
-        self._tex: dict = {}
-        self.shadow: dict = {}  # light index (or 'sun') -> mi.Texture3f of transmittance
+        self.shadow: dict = {}  # light index (or 'sun', 'ao') -> mi.Texture3f of transmittance
         self.shadow_offset = 1.5  # voxels along n at which shadows are looked up
         self.ambient_occlusion = False  # occlusion grid for the constant ambient (off: no march)
-        self.use_normal_grid = False  # shade with the ``normal`` grid parameter instead of −∇σ
+        self.use_normal_grid = False  # shade with the field's normal grid instead of −∇σ
+
+    @classmethod
+    def from_field(cls, field: Field, lights=None, background=None) -> "ShadingModel":
+        """The shading state a fitted field carries in its ``meta``.
+
+        ``lights`` (e.g. a dataset's) replace the lights the fit used when the model can
+        shade with all of them (:func:`npr_mi.shading.lights.model_lights`); otherwise the
+        field's own lights (its fitted environment when the fit had unknown lights) stay.
+        """
+        m = field.meta or {}
+        if lights is not None:
+            lights = model_lights(lights)
+        lights = m.get("lights", []) if lights is None else lights
+        bg = m.get("background", (1.0, 1.0, 1.0)) if background is None else background
+        cfg = m.get("fit_config", {}) or {}
+        model = cls(field, lights, specular=field.roughness is not None, f0=m.get("fixed_f0", 0.04),
+                    sh_degree=m.get("sh_degree", 2), fit_sun="sun_dir" in m, background=bg)
+        model.ambient_occlusion = bool(cfg.get("ambient_occlusion", False))
+        model.use_normal_grid = shades_with_normal_grid(field)
+        model.set_params({k: upload(m[k]) for k in ("env", "sun_dir", "sun_E")
+                          if k in m and k in model.needed_params()})
+        model.refresh_shadows(int(cfg.get("light_grid_res", 64)))
+        return model
 
     # --- parameters -------------------------------------------------------
     @property
     def resolution(self) -> int:
-        return int(self.params["sigma"].shape[0])
+        return int(self.field.sigma.shape[0])
 
     @property
     def voxel_size(self) -> np.ndarray:
-        z, y, x = self.params["sigma"].shape[:3]
-        return (self.bbox_max - self.bbox_min) / np.array([x, y, z], np.float64)
+        return self.field.voxel_size
+
+    @property
+    def bbox_min(self) -> np.ndarray:
+        return self.field.bbox_min
+
+    @property
+    def bbox_max(self) -> np.ndarray:
+        return self.field.bbox_max
 
     def set_param(self, name: str, value) -> None:
-        """Set parameter ``name`` (a ``mi.TensorXf`` grid or a ``mi.Float`` vector)."""
+        """Set parameter ``name``: a field grid (``mi.TensorXf`` ``(Z, Y, X, C)``, bound to the
+        field) or a light parameter (``mi.Float`` vector: ``env``, ``sun_dir``, ``sun_E``)."""
         self.params[name] = value
         if name in GRID_PARAMS:
-            self._tex[name] = mi.Texture3f(value, use_accel=False,
-                                           filter_mode=dr.FilterMode.Linear,
-                                           wrap_mode=dr.WrapMode.Clamp)
+            self.field.bind(name, value)
 
     def set_params(self, params: dict) -> None:
         for k, v in params.items():
@@ -164,8 +188,6 @@ class ShadingModel:
 
     def needed_params(self) -> tuple:
         """Names of the parameters this model reads."""
-        if self.kind == "emissive":
-            return ("sigma", "sh")
         names = ["sigma", "albedo"]
         if self.use_normal_grid:
             names.append("normal")
@@ -178,45 +200,16 @@ class ShadingModel:
         return tuple(names)
 
     # --- lookups ------------------------------------------------------------
-    def to_local(self, p):
-        lo = mi.ScalarPoint3f(self.bbox_min.tolist())
-        ext = mi.ScalarVector3f((self.bbox_max - self.bbox_min).tolist())
-        return (p - lo) / ext
+    def normal(self, p, wo, active=True):
+        """Unit normal at world points ``p``; ``wo`` where it is undefined.
 
-    def sigma_local(self, u, active=True):
-        """Clamped density at local coordinates ``u``."""
-        v = self._tex["sigma"].eval(u, active=active)[0]
-        return dr.minimum(dr.fmax(v, 0.0), SIGMA_MAX)
-
-    def normal_local(self, u, wo, active=True):
-        """Unit normal at local coordinates ``u``; ``wo`` where it is undefined.
-
-        The ``normal`` grid parameter when :attr:`use_normal_grid` is set (trilinear, then
-        normalised), else −∇σ/|∇σ| by central differences of the trilinear σ.
+        The field's normal grid when :attr:`use_normal_grid` is set (trilinear, then
+        normalised), else −∇σ/|∇σ| by central differences of σ.
         """
         if self.use_normal_grid:
-            v = self._tex["normal"].eval(u, active=active)
-            n, _ = safe_normalize(mi.Vector3f(v[0], v[1], v[2]), wo)
+            n, _ = safe_normalize(self.field.eval_normal_grid(p, active), wo)
             return n
-        return self.gradient_normal_local(u, wo, active)
-
-    def gradient_normal_local(self, u, wo, active=True):
-        """Unit normal −∇σ/|∇σ| by central differences; ``wo`` where ∇σ vanishes."""
-        vs = self.voxel_size
-        ext = self.bbox_max - self.bbox_min
-        g = []
-        for a in range(3):
-            h = [0.0, 0.0, 0.0]
-            h[a] = float(vs[a] / ext[a])
-            off = mi.ScalarVector3f(h)
-            s1 = self.sigma_local(u + off, active)
-            s0 = self.sigma_local(u - off, active)
-            g.append((s1 - s0) * float(0.5 / vs[a]))
-        grad = mi.Vector3f(g[0], g[1], g[2])
-        n2 = dr.squared_norm(grad)
-        ok = n2 > 1e-12
-        n = -grad * dr.rsqrt(dr.fmax(n2, 1e-12))
-        return dr.select(ok, n, wo)
+        return central_difference_normal(self.field, p, wo, active)
 
     def _param_color(self, name: str, k: int):
         """``mi.Color3f`` of entry k of the flat vector parameter ``name`` (3 per entry)."""
@@ -232,7 +225,7 @@ class ShadingModel:
         E = dr.fmax(self._param_color("sun_E", 0), 0.0)
         return l, E
 
-    def sample(self, p, wo, active=True, want_normal: bool = True):
+    def sample(self, p, wo, active=True):
         """σ, colour and normal of the samples at world points ``p`` seen from direction ``wo``.
 
         Returns
@@ -241,25 +234,11 @@ class ShadingModel:
         color : mi.Color3f
         normal : mi.Vector3f or None
         """
-        u = self.to_local(p)
-        sigma = self.sigma_local(u, active)
-        if self.kind == "emissive":
-            c = self._tex["sh"].eval(u, active=active)
-            K = sh_count(self.sh_degree)
-            Y = sh_basis(-wo, self.sh_degree)
-            col = [None, None, None]
-            for k in range(K):
-                for ch in range(3):
-                    t = c[3 * k + ch] * Y[k]
-                    col[ch] = t if col[ch] is None else col[ch] + t
-            return sigma, dr.fmax(mi.Color3f(col[0], col[1], col[2]), 0.0), None
-
-        n = self.normal_local(u, wo, active)
-        a = self._tex["albedo"].eval(u, active=active)
-        rho = dr.clip(mi.Color3f(a[0], a[1], a[2]), 0.0, 1.0)
-        rough = None
-        if self.specular:
-            rough = dr.clip(self._tex["roughness"].eval(u, active=active)[0], 0.0, 1.0)
+        f = self.field
+        sigma = f.eval_sigma(p, active)
+        n = self.normal(p, wo, active)
+        rho = f.eval_albedo(p, active)
+        rough = f.eval_roughness(p, active) if self.specular else None
         irr = mi.Color3f(0.0)
         amb = mi.Color3f(0.0)
         spec = mi.Color3f(0.0)
@@ -289,7 +268,7 @@ class ShadingModel:
             # Look the light's transmittance up outside the density shell of the sample
             # itself: inside the shell the path to the light crosses the same optical
             # depth the camera ray did (~1), which would darken every lit surface.
-            u_sh = self.to_local(p + n * (self.shadow_offset * float(np.min(self.voxel_size))))
+            u_sh = f.to_local(p + n * (self.shadow_offset * float(np.min(self.voxel_size))))
         for key, l, E in direct:
             cos = dr.fmax(dr.dot(n, l), 0.0)
             V = self.shadow[key].eval(u_sh, active=active)[0] if key in self.shadow else 1.0
@@ -319,8 +298,8 @@ class ShadingModel:
 
         t0 = time.perf_counter()
         self.shadow = {}
-        keys = self.shadow_keys() if self.kind == "shaded" else []
-        want_ao = self.kind == "shaded" and self.ambient_occlusion and any(
+        keys = self.shadow_keys()
+        want_ao = self.ambient_occlusion and any(
             L["type"] == "constant" for L in self.lights)
         if not keys and not want_ao:
             return 0.0
@@ -368,15 +347,53 @@ class ShadingModel:
 
     @dr.syntax
     def _transmittance(self, p, l, tmax, step: float):
-        bbox = mi.ScalarBoundingBox3f(self.bbox_min.tolist(), self.bbox_max.tolist())
-        _, _, t1 = bbox.ray_intersect(mi.Ray3f(p, l))
+        _, t1, _ = ray_box(self.bbox_min, self.bbox_max, p, l)
         t1 = dr.minimum(t1, tmax)
         t = mi.Float(step)
         tau = mi.Float(0.0)
         active = t < t1
         while active:
-            s = self.sigma_local(self.to_local(p + l * t), active)
+            s = self.field.eval_sigma(p + l * t, active)
             tau += s * step
             t += step
             active &= (t < t1) & (tau < 30.0)
         return dr.exp(-dr.minimum(tau, 80.0))
+
+
+def shades_with_normal_grid(field: Field) -> bool:
+    """Whether ``field``'s fit shaded with its normal grid (the refinement stage), so that its
+    model renders with that grid rather than with −∇σ."""
+    return field.normal is not None and bool((field.meta or {}).get("shaded_with_normal_grid"))
+
+
+def render_rgb(model: ShadingModel, camera, step_scale: float = 0.75, batch: int = 1 << 18):
+    """Render a shaded field from ``camera``: linear RGB over the model's background, and opacity.
+
+    The ``field_fit`` integrator's forward march (the same quadrature as the fit and as
+    :func:`npr_mi.field.march.march`), segment midpoints.
+
+    Returns
+    -------
+    rgb : (H, W, 3) float32
+    alpha : (H, W) float32
+    """
+    integ = mi.load_dict({"type": "field_fit", "step_scale": float(step_scale)})
+    integ.model = model
+    o, d = camera.rays()
+    o, d = o.reshape(-1, 3).astype(np.float32), d.reshape(-1, 3).astype(np.float32)
+    n = len(o)
+    rgb = np.empty((n, 3), np.float32)
+    alpha = np.empty(n, np.float32)
+    with dr.suspend_grad():
+        for s in range(0, n, batch):
+            e = min(n, s + batch)
+            f = lambda a: mi.Float(aligned(a))  # noqa: E731
+            oo = mi.Point3f(*[f(o[s:e, k]) for k in range(3)])
+            dd = mi.Vector3f(*[f(d[s:e, k]) for k in range(3)])
+            jit = mi.Float(aligned(np.full(e - s, 0.5, np.float32)))
+            L, A = integ.march(dr.ADMode.Primal, oo, dd, jit)
+            dr.eval(L, A)
+            rgb[s:e] = np.stack([np.asarray(L[k]) for k in range(3)], -1)
+            alpha[s:e] = np.asarray(A)
+    h, w = camera.height, camera.width
+    return rgb.reshape(h, w, 3), alpha.reshape(h, w)

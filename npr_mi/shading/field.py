@@ -12,9 +12,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from npr_mi.jit import aligned
+from npr_mi.jit import upload
 
-from .formulas import as_jit, resolve_style, safe_normalize
+from .formulas import as_jit, safe_normalize, style_of
 from .lights import parse_light
 
 
@@ -22,15 +22,18 @@ from .lights import parse_light
 RAW_STYLES = ("albedo", "depth", "normal", "roughness")
 
 
-def needed_aovs(style: str, light, has_roughness: bool = True) -> tuple:
-    """The AOVs a style needs (a raw style: itself and opacity; ``rgb``: none)."""
-    if style in RAW_STYLES:
+def needed_aovs(style, light, has_roughness: bool = True) -> tuple:
+    """The AOVs a style needs (a raw style: itself and opacity; ``rgb``: none).
+
+    ``style`` is a raw style name, ``'rgb'``, or a shading style (its name or
+    its parameter object, :func:`npr_mi.shading.formulas.style_of`).
+    """
+    if isinstance(style, str) and style in RAW_STYLES:
         return (style, "opacity")
-    if style == "rgb":
+    if isinstance(style, str) and style == "rgb":
         return ()
-    name, _, _ = resolve_style(style)
     names = ["normal", "opacity"]
-    if name != "specular":
+    if style_of(style).style != "specular":
         names.append("albedo")
     if parse_light(light).kind == "point":
         names.append("depth")
@@ -43,18 +46,13 @@ OPACITY_EPS = 1e-6
 
 
 def _float(a: np.ndarray) -> mi.Float:
-    """``mi.Float`` of a flat float32 copy of ``a`` in 64-byte aligned memory.
-
-    On the LLVM backend Dr.Jit maps numpy memory without copying and compiles
-    the kernel for the alignment it finds (``align 64`` or ``align 1``), so
-    arrays at arbitrary numpy addresses would compile a new kernel on almost
-    every call.  An aligned copy keeps the kernel the same from call to call.
-    """
-    x = mi.Float(aligned(np.asarray(a).reshape(-1), np.float32))
+    """``mi.Float`` of ``a`` flattened (:func:`npr_mi.jit.upload`: one kernel from call to call); NaN/inf read as 0."""
+    x = upload(a, mi.Float)
     return dr.select(dr.isfinite(x), x, 0.0)  # NaN/inf AOV values read as 0
 
 
 def _vec3(a: np.ndarray, cls=None):
+    """A 3-vector Dr.Jit array (default ``mi.Vector3f``) of ``a`` (..., 3); NaN/inf components read as 0."""
     cls = mi.Vector3f if cls is None else cls  # looked up at call time (variant-agnostic)
     a = np.asarray(a, dtype=np.float32).reshape(-1, 3)
     return cls(_float(a[:, 0]), _float(a[:, 1]), _float(a[:, 2]))
@@ -83,7 +81,8 @@ def _ray_directions(camera):
     Kept for the last few cameras, so shading one view in several styles or
     with several parameter sets computes its rays once.
     """
-    key = (mi.variant(), camera.c2w.tobytes(), camera.width, camera.height, camera.fov_x)
+    key = (mi.variant(), camera.c2w.tobytes(), camera.width, camera.height, camera.fov_x,
+           getattr(camera, "fy", None), getattr(camera, "cx", None), getattr(camera, "cy", None))
     if key not in _RAY_CACHE:
         ys, xs = np.meshgrid(np.arange(camera.height) + 0.5, np.arange(camera.width) + 0.5, indexing="ij")
         d = _vec3(camera.pixel_directions(np.stack([xs, ys], axis=-1)))
@@ -105,10 +104,11 @@ def shade_aovs(aovs: dict, style, light, camera, background=(1.0, 1.0, 1.0),
         (H, W, 3) for every style but ``specular``; ``depth`` (H, W, the
         distance along the ray) for a point light; ``roughness`` (H, W) when
         present scales the specular terms by (1 − roughness).
-    style : str or parameter dataclass
-        ``'blinn_phong'``, ``'specular'``, ``'gooch'``, ``'toon'`` or an
-        instance of the matching parameter class (see
-        :func:`npr_mi.shading.formulas.resolve_style`).
+    style : parameter dataclass or str
+        The style's parameter object (:class:`~npr_mi.shading.formulas.GoochParams`,
+        …), or a style name for its defaults (``'blinn_phong'``,
+        ``'specular'``, ``'gooch'``, ``'toon'``; see
+        :func:`npr_mi.shading.formulas.style_of`).
     light : Light, str or None
         The light (``'point:x,y,z'``, ``'dir:x,y,z'``, ``'headlight'``);
         ``None`` is the headlight.
@@ -135,7 +135,8 @@ def shade_aovs(aovs: dict, style, light, camera, background=(1.0, 1.0, 1.0),
     back one channel at a time (no size-specific export kernel).  NaN/inf AOV
     values read as 0.
     """
-    name, fn, params = resolve_style(style)
+    params = style_of(style)
+    name, fn = params.style, params.formula
     light = parse_light(light)
     h, w = camera.height, camera.width
     bg = np.asarray(background, dtype=np.float64).reshape(-1)

@@ -23,7 +23,7 @@ with
 
 The three vectors may live in any common frame (world space, or the local
 shading frame where N = (0, 0, 1)).  Colours are linear; sRGB encoding happens
-only when an image is written (:func:`npr_mi.shading.encode_srgb`).
+only when an image is written (:func:`npr_mi.images.encode_srgb`).
 
 Numerical safety: the half vector H = (L + V)/|L + V| is guarded (it is the
 zero vector, so N·H = 0, when L = −V), powers clamp their base to [1e-30, 1]
@@ -114,11 +114,20 @@ class _Params:
 
     style: str = ""
 
+    @property
+    def formula(self):
+        """The shading function of this style (``f(n, l, v, albedo, params, roughness)``)."""
+        return STYLES[self.style][0]
+
     def to_dict(self) -> dict:
         """JSON-serialisable description, including the style name."""
         d = asdict(self)
         d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
         return {"style": self.style, **d}
+
+
+#: The base class of every style's parameter dataclass (its ``style`` is the style's name).
+StyleParams = _Params
 
 
 # ------------------------------------------------------------- specular ---
@@ -365,6 +374,23 @@ STYLES = {
     "toon": (toon, ToonParams),
 }
 _ALIASES = {"specular_only": "specular", "blinnphong": "blinn_phong", "phong": "blinn_phong"}
+
+
+def style_of(style) -> _Params:
+    """The parameter object of a style: ``style`` itself when it is one, else the named style's defaults.
+
+    The one place a style name becomes a typed object; code below the
+    command-line and plugin boundaries passes that object on (its ``style``
+    is the canonical name, its :attr:`~_Params.formula` the function to call).
+
+    Raises
+    ------
+    ValueError
+        For an unknown name (naming the styles there are) or another type.
+    """
+    if isinstance(style, _Params) and type(style) in {cls for _, cls in STYLES.values()}:
+        return style
+    return resolve_style(style)[2]
 
 
 def resolve_style(style):

@@ -193,3 +193,22 @@ def light_from_props(props) -> Light | None:
         return parse_light(props["light"])
     vec = _scalar3(props[key])
     return Light("point" if key == "light_position" else "directional", vec)
+
+
+# --- the lights a fitted field's shading model renders -------------------------
+#: Dataset light types (``lights.json``) the shading model of a fitted field renders.
+MODEL_LIGHT_TYPES = ("directional", "point", "constant")
+
+
+def model_lights(lights) -> list | None:
+    """``lights`` (dataset light dicts) when the fitted model can shade with every one of them.
+
+    Returns ``None`` for no lights or when any light has another type (an environment
+    map, an area light, ...): the fit then estimates the lighting (SH environment and a
+    sun), and renderers keep the lights the field was fitted with.
+    """
+    lights = list(lights or [])
+    if not lights or any(not isinstance(L, dict) or L.get("type") not in MODEL_LIGHT_TYPES
+                         for L in lights):
+        return None
+    return lights

@@ -1,0 +1,337 @@
+"""Typed configuration of a field fit: schedule, loss weights, learning rates, and the presets as data.
+
+A :class:`FitConfig` says how a field was made; it is stored (as a plain dict,
+see :meth:`FitConfig.to_dict`) in the fit file and in the eval JSON.  Each
+field carries its documentation as a docstring right under it.
+
+The presets are complete configs, one column each of :data:`PRESET_TABLE`
+(every field of :class:`FitConfig` has a row).  ``FitConfig()`` is the
+``default`` preset; :func:`preset_differences` lists, for any preset, exactly
+the fields whose values differ from ``default`` (the descriptions in
+:data:`PRESET_DESCRIPTIONS` end with that list, generated from the table).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field as dc_field
+
+#: Preset names, in the column order of :data:`PRESET_TABLE`.
+PRESETS = ("fast", "default", "quality")
+
+
+@dataclass
+class LossWeights:
+    """Weights of the fit objective (0 switches a term off and skips its work).
+
+    Each term is one function of :mod:`npr_mi.fit.losses`.
+    """
+
+    photometric: float = 1.0
+    """L1 between rendered and reference RGB, both over the known background
+    (:func:`~npr_mi.fit.losses.photometric_l1`)."""
+    alpha: float = 1.0
+    """L1 between the rendered opacity and the reference alpha mask (:func:`~npr_mi.fit.losses.alpha_l1`)."""
+    tv_sigma: float = 1e-6
+    """Total variation (mean squared forward differences) of the σ grid
+    (:func:`~npr_mi.fit.losses.total_variation`)."""
+    tv_albedo: float = 1e-3
+    """Total variation of the albedo grid."""
+    normal: float = 1e-3
+    """Normal consistency: ``Σ_i w_i max(0, n_i · ω)²`` over the samples of a ray, ω the ray
+    direction (:func:`~npr_mi.fit.losses.normal_consistency`, back-propagated inside the march)."""
+    entropy: float = 1e-3
+    """Binary entropy of the ray opacity, pushing it towards 0 or 1 (:func:`~npr_mi.fit.losses.opacity_entropy`)."""
+    normal_prior: float = 1.0
+    """Refinement stage with a learned normal grid (``lr_normal > 0``): mean squared distance of
+    the grid to the smoothed-σ normals it starts from (:func:`~npr_mi.fit.losses.normal_prior`)."""
+
+
+_FROZEN_NAMES = {"sigma", "albedo", "roughness", "env", "sun", "normal"}
+
+
+@dataclass
+class FitConfig:
+    """Everything that decides the outcome of a fit.  ``FitConfig()`` is the ``default`` preset."""
+
+    preset: str = "default"
+    """Name of the preset this config was made from (informative)."""
+    resolutions: tuple = (32, 64, 128)
+    """Grid resolution of each coarse-to-fine stage (voxels per axis)."""
+    iterations: tuple = (200, 250, 250)
+    """Optimiser steps per stage."""
+    batch_rays: int = 8192
+    """Rays per optimiser step, drawn at random over all training pixels that hit the box."""
+    lr_sigma: float = 4.0
+    """Adam learning rate of σ in the first stage."""
+    lr_albedo: float = 0.02
+    """Adam learning rate of the albedo grid in the first stage."""
+    lr_roughness: float = 0.02
+    """Adam learning rate of the roughness grid in the first stage."""
+    lr_light: float = 0.02
+    """Adam learning rate of the unknown-light parameters (SH environment, sun direction and irradiance)."""
+    lr_decay_per_stage: float = 0.5
+    """Factor applied to every learning rate at each new grid stage."""
+    step_scale: float = 0.75
+    """Longest ray-marching segment, in voxels of the current stage."""
+    sigma_init: float = 40.0
+    """Density given to the visual hull at initialisation (per world unit)."""
+    hull_threshold: float = 0.5
+    """A voxel belongs to the visual hull if its projection has alpha above this in every view."""
+    hull_carve: bool = True
+    """Keep σ at zero outside the (dilated) visual hull throughout the fit (no floaters)."""
+    normal_grid_blur: float = 0.75
+    """Store a normal grid from the gradient of the saturated occupancy (see ``normal_sigma_sat``)
+    smoothed by a Gaussian of this many voxels of a 64³ grid (scaled with the final resolution:
+    1.5 voxels at 128³); 0: no normal grid (renderers then use σ's cubic gradient)."""
+    normal_sigma_sat: float = 20.0
+    """Density (per world unit) at which a voxel counts as fully occupied when the normal grid is
+    derived from σ (see :func:`npr_mi.field.normals.smoothed_normals`)."""
+    refine_iterations: int = 60
+    """After the last grid stage, this many steps of a shading-refinement stage: σ frozen, the
+    samples shaded with the field's normal grid (the smoothed occupancy's, see ``normal_grid_blur``)
+    instead of σ's finite differences, and albedo and roughness fitted again to the photometric
+    loss, so that they agree with the normals every renderer uses.  0: no refinement."""
+    lr_normal: float = 0.0
+    """Adam learning rate of the normal grid in the refinement stage; 0 keeps it fixed (no gradient
+    work).  Above 0 the grid is learned (TensoIR-style), held near its start by ``weights.normal_prior``."""
+    specular: bool = True
+    """Fit a roughness grid and a specular lobe (forced off for diffuse-only datasets)."""
+    fixed_f0: float = 0.04
+    """Normal-incidence Fresnel reflectance of the specular lobe."""
+    light_grid_res: int = 128
+    """Maximum resolution of the light-transmittance (shadow) grids."""
+    shadow_refresh: int = 100
+    """Refresh the shadow grids every this many iterations (and at each stage)."""
+    ambient_occlusion: bool = False
+    """Also shade the constant ambient with an occlusion grid (mean transmittance over 16
+    directions, refreshed with the shadow grids).  Off: constant ambient then costs no march at all."""
+    background: tuple = (1.0, 1.0, 1.0)
+    """Known background radiance behind the object (linear RGB)."""
+    sh_degree: int = 2
+    """Degree of the spherical-harmonic environment fitted when lights are unknown."""
+    fit_sun: bool = True
+    """With unknown lights, also fit one directional light."""
+    weights: LossWeights = dc_field(default_factory=LossWeights)
+    """Loss weights (:class:`LossWeights`)."""
+    tv_every: int = 4
+    """Apply the total-variation terms every this many steps, with the weight multiplied by it
+    (the same mean gradient): over full 128³ grids they took ~43 % of a step."""
+    frozen: tuple = ()
+    """Parameters kept fixed (no gradient work), a subset of
+    ``sigma, albedo, roughness, env, sun, normal``."""
+
+    def __post_init__(self):
+        if isinstance(self.weights, dict):
+            self.weights = LossWeights(**self.weights)
+        self.resolutions = tuple(int(r) for r in self.resolutions)
+        self.iterations = tuple(int(i) for i in self.iterations)
+        self.background = tuple(float(b) for b in self.background)
+        self.frozen = tuple(self.frozen)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first invalid field."""
+        if not self.resolutions or any(r < 2 for r in self.resolutions):
+            raise ValueError(f"resolutions: expected resolutions >= 2, got {self.resolutions}")
+        if len(self.iterations) != len(self.resolutions) or any(i < 0 for i in self.iterations):
+            raise ValueError(f"iterations: expected {len(self.resolutions)} non-negative counts, "
+                             f"got {self.iterations}")
+        if self.batch_rays < 1:
+            raise ValueError(f"batch_rays: must be >= 1, got {self.batch_rays}")
+        if self.refine_iterations < 0:
+            raise ValueError(f"refine_iterations: must be >= 0, got {self.refine_iterations}")
+        if self.refine_iterations > 0 and self.normal_grid_blur <= 0:
+            raise ValueError("refine_iterations: needs normal_grid_blur > 0 (the grid it starts from)")
+        if not self.normal_sigma_sat > 0:
+            raise ValueError(f"normal_sigma_sat: must be > 0, got {self.normal_sigma_sat}")
+        if self.tv_every < 1:
+            raise ValueError(f"tv_every: must be >= 1, got {self.tv_every}")
+        if not self.step_scale > 0:
+            raise ValueError(f"step_scale: must be > 0, got {self.step_scale}")
+        if not self.sigma_init > 0:
+            raise ValueError(f"sigma_init: must be > 0, got {self.sigma_init}")
+        if not 0.0 <= self.hull_threshold < 1.0:
+            raise ValueError(f"hull_threshold: must lie in [0, 1), got {self.hull_threshold}")
+        if self.light_grid_res < 2:
+            raise ValueError(f"light_grid_res: must be >= 2, got {self.light_grid_res}")
+        if self.shadow_refresh < 0:
+            raise ValueError(f"shadow_refresh: must be >= 0, got {self.shadow_refresh}")
+        for k in ("lr_sigma", "lr_albedo", "lr_roughness", "lr_light", "lr_normal",
+                  "lr_decay_per_stage", "normal_grid_blur", "fixed_f0"):
+            if not getattr(self, k) >= 0:
+                raise ValueError(f"{k}: must be >= 0, got {getattr(self, k)}")
+        if len(self.background) != 3:
+            raise ValueError(f"background: expected 3 values, got {self.background}")
+        if self.sh_degree not in (0, 1, 2):
+            raise ValueError(f"sh_degree: must be 0, 1 or 2, got {self.sh_degree}")
+        bad = set(self.frozen) - _FROZEN_NAMES
+        if bad:
+            raise ValueError(f"frozen: unknown parameter(s) {sorted(bad)}")
+        for k, v in dataclasses.asdict(self.weights).items():
+            if not v >= 0:
+                raise ValueError(f"weights.{k}: must be >= 0, got {v}")
+
+    def to_dict(self) -> dict:
+        """A JSON-serialisable dict (inverse: :meth:`from_dict`)."""
+        d = dataclasses.asdict(self)
+        for k in ("resolutions", "iterations", "background", "frozen"):
+            d[k] = list(getattr(self, k))
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict, base: "FitConfig | None" = None) -> "FitConfig":
+        """A config from a dict of fields (e.g. JSON), every key and value checked.
+
+        Keys left out keep the value of ``base`` (default: ``FitConfig()``); ``weights`` may
+        be given in part.  Raises ``ValueError`` whose message starts with the offending key.
+        """
+        if not isinstance(d, dict):
+            raise ValueError(f"fit config: expected an object of FitConfig fields, got {type(d).__name__}")
+        base = base if base is not None else cls()
+        kw = {}
+        for key, value in d.items():
+            if key not in _FIELD_TYPES:
+                raise ValueError(f"{key}: unknown FitConfig field (known: {', '.join(_FIELD_TYPES)})")
+            if key == "weights":
+                if not isinstance(value, dict):
+                    raise ValueError(f"weights: expected an object of loss weights, got {value!r}")
+                w = dataclasses.asdict(base.weights)
+                for wk, wv in value.items():
+                    if wk not in w:
+                        raise ValueError(f"weights.{wk}: unknown loss weight (known: {', '.join(w)})")
+                    w[wk] = _check_value(f"weights.{wk}", float, wv)
+                kw["weights"] = LossWeights(**w)
+            else:
+                kw[key] = _check_value(key, _FIELD_TYPES[key], value)
+        return dataclasses.replace(base, **kw)
+
+    def replace(self, **kw) -> "FitConfig":
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **kw)
+
+
+def _check_value(key: str, kind, value):
+    """``value`` as the type ``kind`` of field ``key``; ``ValueError`` naming the key otherwise."""
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value \
+                or value in (float("inf"), float("-inf")):
+            raise ValueError(f"{key}: expected a finite number, got {value!r}")
+        return float(value)
+    if kind is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{key}: expected a string, got {value!r}")
+        return value
+    if kind in ("ints", "floats", "strs"):
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{key}: expected a list, got {value!r}")
+        one = {"ints": int, "floats": float, "strs": str}[kind]
+        return tuple(_check_value(f"{key}[{i}]", one, v) for i, v in enumerate(value))
+    raise TypeError(kind)  # pragma: no cover  (a field added without a type below)
+
+
+#: The type of each FitConfig field as :meth:`FitConfig.from_dict` checks it.
+_FIELD_TYPES = {
+    "preset": str, "resolutions": "ints", "iterations": "ints", "batch_rays": int,
+    "lr_sigma": float, "lr_albedo": float, "lr_roughness": float, "lr_light": float,
+    "lr_decay_per_stage": float, "step_scale": float, "sigma_init": float, "hull_threshold": float,
+    "hull_carve": bool, "normal_grid_blur": float, "normal_sigma_sat": float,
+    "refine_iterations": int, "lr_normal": float, "specular": bool, "fixed_f0": float,
+    "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool, "background": "floats",
+    "sh_degree": int, "fit_sun": bool, "weights": dict, "tv_every": int, "frozen": "strs",
+}
+
+
+# ------------------------------------------------------------------ presets ---
+#: Every preset as a complete config: one row per FitConfig field, one column per preset
+#: (``fast``, ``default``, ``quality``).  ``weights`` rows are LossWeights fields.
+PRESET_TABLE = {
+    # field                 fast            default            quality
+    "resolutions":          ((32, 64),      (32, 64, 128),     (32, 64, 128)),
+    "iterations":           ((150, 150),    (200, 250, 250),   (300, 400, 600)),
+    "batch_rays":           (4096,          8192,              16384),
+    "lr_sigma":             (4.0,           4.0,               4.0),
+    "lr_albedo":            (0.02,          0.02,              0.02),
+    "lr_roughness":         (0.02,          0.02,              0.02),
+    "lr_light":             (0.02,          0.02,              0.02),
+    "lr_decay_per_stage":   (0.5,           0.5,               0.5),
+    "step_scale":           (0.75,          0.75,              0.75),
+    "sigma_init":           (40.0,          40.0,              40.0),
+    "hull_threshold":       (0.5,           0.5,               0.5),
+    "hull_carve":           (True,          True,              True),
+    "normal_grid_blur":     (0.75,          0.75,              0.75),
+    "normal_sigma_sat":     (20.0,          20.0,              20.0),
+    "refine_iterations":    (0,             60,                150),
+    "lr_normal":            (0.0,           0.0,               0.0),
+    "specular":             (True,          True,              True),
+    "fixed_f0":             (0.04,          0.04,              0.04),
+    "light_grid_res":       (128,           128,               128),
+    "shadow_refresh":       (100,           100,               100),
+    "ambient_occlusion":    (False,         False,             False),
+    "background":           ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0)),
+    "sh_degree":            (2,             2,                 2),
+    "fit_sun":              (True,          True,              True),
+    "tv_every":             (1,             4,                 4),
+    "frozen":               ((),            (),                ()),
+    "weights.photometric":  (1.0,           1.0,               1.0),
+    "weights.alpha":        (1.0,           1.0,               1.0),
+    "weights.tv_sigma":     (1e-6,          1e-6,              1e-6),
+    "weights.tv_albedo":    (1e-3,          1e-3,              1e-3),
+    "weights.normal":       (1e-3,          1e-3,              1e-3),
+    "weights.entropy":      (1e-3,          1e-3,              1e-3),
+    "weights.normal_prior": (1.0,           1.0,               1.0),
+}
+
+_PURPOSE = {
+    "fast": "previews and tests of the pipeline: two stages up to 64³, fewer rays per step, "
+            "no shading-refinement stage",
+    "default": "the preset the accuracy targets are stated for",
+    "quality": "as default with more iterations and rays per step and a longer refinement",
+}
+
+
+def _column(name: str) -> dict:
+    col = PRESETS.index(name)
+    d = {"preset": name, "weights": {}}
+    for key, values in PRESET_TABLE.items():
+        if key.startswith("weights."):
+            d["weights"][key.split(".", 1)[1]] = values[col]
+        else:
+            d[key] = values[col]
+    return d
+
+
+def preset_differences(name: str) -> dict:
+    """The fields (``weights.*`` for loss weights) where preset ``name`` differs from ``default``."""
+    if name not in PRESETS:
+        raise ValueError(f"preset: expected one of {', '.join(PRESETS)}, got {name!r}")
+    col, ref = PRESETS.index(name), PRESETS.index("default")
+    return {k: v[col] for k, v in PRESET_TABLE.items() if v[col] != v[ref]}
+
+
+def _describe(name: str) -> str:
+    diff = preset_differences(name)
+    if not diff:
+        return _PURPOSE[name] + "."
+    return _PURPOSE[name] + "; differs from default in " + \
+        ", ".join(f"{k}={json.dumps(list(v) if isinstance(v, tuple) else v)}" for k, v in diff.items())
+
+
+#: One line per preset: its purpose, then exactly the fields that differ from ``default``.
+PRESET_DESCRIPTIONS = {name: _describe(name) for name in PRESETS}
+
+
+def preset(name: str = "default", **overrides) -> FitConfig:
+    """The :class:`FitConfig` of preset ``name`` (a column of :data:`PRESET_TABLE`) with ``overrides``."""
+    if name not in PRESETS:
+        raise ValueError(f"preset: expected one of {', '.join(PRESETS)}, got {name!r}")
+    cfg = FitConfig(**_column(name))
+    return cfg.replace(**overrides) if overrides else cfg

@@ -1,0 +1,174 @@
+"""Initialisation of a fit: the visual hull of the alpha masks as starting density.
+
+Starting from a uniform fog, σ settles into a soft shell whose gradient normals
+stay tens of degrees off; carving the box with the masks first gives a solid
+that the photometric loss only has to refine.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+
+def _centers(bbox_min, bbox_max, res: int) -> np.ndarray:
+    lo = np.asarray(bbox_min, np.float64)
+    ext = np.asarray(bbox_max, np.float64) - lo
+    ax = [lo[a] + (np.arange(res) + 0.5) / res * ext[a] for a in range(3)]
+    zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
+    return np.stack([xx, yy, zz], axis=-1)
+
+
+def default_tolerance(n_views: int) -> int:
+    """Views that may disagree with the hull by default: one in 25 (none below 25 views)."""
+    return int(n_views) // 25
+
+
+def visual_hull(cameras, masks, bbox_min, bbox_max, res: int, threshold: float = 0.5,
+                supersample: int = 2, tolerance: int | None = None) -> np.ndarray:
+    """Fraction of each voxel inside the visual hull of ``masks``.
+
+    Each voxel is split into ``supersample``³ cells; a cell is inside the hull unless
+    more than ``tolerance`` views carve it.  Next to voxels wholly inside the hull (the
+    surface of a solid part), a view carves a cell when the cell's centre projects off its
+    mask (alpha above ``threshold``): a tight hull.  Elsewhere (thin parts: sheets, rods
+    narrower than a voxel) a view carves a cell only when no mask pixel lies within the
+    cell's projected footprint — a conservative test, so a cell holding any part of a
+    thin object stays inside.  A view whose mask does not touch the image border shows
+    the whole object and also carves the cells outside its frustum; other views do not
+    carve what they do not see
+    (:func:`npr_mi.data.bbox.carve_votes`).
+
+    Parameters
+    ----------
+    cameras : list of npr_mi.data.Camera
+    masks : (N, H, W) array
+        Alpha (coverage) per view in [0, 1].
+    bbox_min, bbox_max : (3,) array
+        Box of the grid.
+    res : int
+        Voxels per axis of the result.
+    threshold : float
+        Alpha above which a pixel belongs to the mask, in [0, 1).
+    supersample : int
+        Cells per voxel and axis tested (the result is their mean).
+    tolerance : int, optional
+        Views that may carve a cell that is still kept (mask noise, a sheet seen exactly
+        edge-on); default :func:`default_tolerance`.
+
+    Returns
+    -------
+    (res, res, res) float32 array in [0, 1], indexed [z, y, x].
+    """
+    from npr_mi.data.bbox import carve_votes
+
+    masks = np.asarray(masks, np.float32)
+    if masks.ndim != 3 or len(masks) != len(cameras):
+        raise ValueError(f"masks: expected ({len(cameras)}, H, W), got shape {masks.shape}")
+    if res < 1 or supersample < 1:
+        raise ValueError(f"res/supersample: must be >= 1, got {res}/{supersample}")
+    if not 0.0 <= threshold < 1.0:
+        raise ValueError(f"threshold: must lie in [0, 1), got {threshold}")
+    for cam, m in zip(cameras, masks):
+        if m.shape != (cam.height, cam.width):
+            raise ValueError(f"masks: view of shape {m.shape} does not match camera "
+                             f"{cam.width}x{cam.height}")
+    if tolerance is None:
+        tolerance = default_tolerance(len(cameras))
+    fine = res * supersample
+    cell = (np.asarray(bbox_max, np.float64) - np.asarray(bbox_min, np.float64)) / fine
+    pts = _centers(bbox_min, bbox_max, fine).reshape(-1, 3)
+
+
+    def fraction(radius):
+        keep = carve_votes(cameras, masks, pts, radius=radius, threshold=threshold,
+                           tolerance=tolerance, pixel_margin=0.0)
+        occ = keep.reshape(fine, fine, fine).astype(np.float32)
+        if supersample > 1:
+            s = supersample
+            occ = occ.reshape(res, s, res, s, res, s).mean(axis=(1, 3, 5))
+        return occ
+
+    centre = fraction(0.0)
+    footprint = fraction(0.5 * float(np.linalg.norm(cell)))
+    # solid parts (next to voxels wholly inside the centre hull) keep the tight centre test
+    solid = ndimage.binary_dilation(centre >= 1.0, structure=np.ones((3, 3, 3), bool))
+    return np.where(solid, centre, np.maximum(centre, footprint)).astype(np.float32)
+
+
+def hull_density(hull: np.ndarray, sigma_init: float, blur: float = 0.5) -> np.ndarray:
+    """Initial σ: ``sigma_init`` times the (slightly blurred) hull fraction."""
+    if sigma_init <= 0:
+        raise ValueError(f"sigma_init: must be > 0, got {sigma_init}")
+    h = ndimage.gaussian_filter(np.asarray(hull, np.float32), blur) if blur > 0 else hull
+    return (sigma_init * np.clip(h, 0.0, 1.0)).astype(np.float32)
+
+
+def _overlap(n_in: int, n_out: int) -> np.ndarray:
+    """(n_in, n_out) 0/1 matrix: input cell i overlaps output cell j (same span, any sizes)."""
+    a0 = np.arange(n_in)[:, None] / n_in
+    a1 = (np.arange(n_in)[:, None] + 1) / n_in
+    b0 = np.arange(n_out)[None, :] / n_out
+    b1 = (np.arange(n_out)[None, :] + 1) / n_out
+    eps = 1e-9
+    return ((a0 < b1 - eps) & (b0 < a1 - eps)).astype(np.float32)
+
+
+def hull_mask(hull: np.ndarray, res: int, dilate: int = 1) -> np.ndarray:
+    """Boolean (res, res, res) mask of the voxels that may hold density.
+
+    Every voxel of ``res`` that overlaps a voxel of ``hull`` (a :func:`visual_hull`
+    fraction at any resolution) with a non-zero fraction stays free, dilated by
+    ``dilate`` voxels — density outside the visual hull of the masks can only be a
+    floater.  The overlap test keeps a structure one voxel thin at any ratio of the
+    two resolutions.
+    """
+    h = np.asarray(hull, np.float32)
+    if h.ndim != 3:
+        raise ValueError(f"hull: expected a (Z, Y, X) grid, got shape {h.shape}")
+    if res < 1 or dilate < 0:
+        raise ValueError(f"res/dilate: must be >= 1 / >= 0, got {res}/{dilate}")
+    m = (h > 1e-3).astype(np.float32)
+    for ax in range(3):
+        m = np.moveaxis(np.tensordot(m, _overlap(m.shape[ax], res), axes=([ax], [0])), -1, ax)
+    m = m > 0.5
+    if dilate > 0:
+        m = ndimage.binary_dilation(m, structure=np.ones((3, 3, 3), bool), iterations=int(dilate))
+    return m
+
+
+#: Side of the field box the density settings of :class:`~npr_mi.fit.config.FitConfig` are
+#: stated for: an object normalised to [-1, 1]³ in a cube padded by 6 %.
+REFERENCE_SIDE = 2.12
+
+
+def density_scale(bbox_min, bbox_max) -> float:
+    """Factor that turns the fit's density settings (per world unit of a field box of side
+    :data:`REFERENCE_SIDE`) into densities of a box of another size: ``REFERENCE_SIDE /
+    side`` (its largest side), exactly 1 within 1e-6.
+
+    A density σ of a box ``k`` times smaller must be ``k`` times larger for the same
+    opacity across the same voxels: densities, their learning rate and saturation scale
+    with ``k``, their total variation (squared differences) with ``k²``.
+    """
+    lo = np.asarray(bbox_min, np.float64).reshape(3)
+    hi = np.asarray(bbox_max, np.float64).reshape(3)
+    side = float(np.max(hi - lo))
+    if not (np.isfinite(side) and side > 0):
+        raise ValueError(f"bbox: expected a box with max > min, got {lo.tolist()} .. {hi.tolist()}")
+    k = REFERENCE_SIDE / side
+    return 1.0 if abs(k - 1.0) < 1e-6 else k
+
+
+def scale_density_params(cfg, k: float):
+    """``cfg`` (a FitConfig) with its density settings scaled for a box :func:`density_scale` ``k``:
+    ``sigma_init``, ``lr_sigma``, ``normal_sigma_sat`` times ``k``, ``weights.tv_sigma`` divided
+    by ``k²`` (the same regularisation of the same opacities)."""
+    import dataclasses
+
+    if not (np.isfinite(k) and k > 0):
+        raise ValueError(f"k: must be finite and > 0, got {k}")
+    if k == 1.0:
+        return cfg
+    return cfg.replace(sigma_init=cfg.sigma_init * k, lr_sigma=cfg.lr_sigma * k,
+                       normal_sigma_sat=cfg.normal_sigma_sat * k,
+                       weights=dataclasses.replace(cfg.weights, tv_sigma=cfg.weights.tv_sigma / (k * k)))

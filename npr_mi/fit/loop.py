@@ -1,0 +1,344 @@
+"""The fit loop: coarse-to-fine stages of Adam steps by inverse volume rendering, checkpointed.
+
+Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
+
+1. grids at resolution ``R_s`` (stage 0: σ from the visual hull of the masks, albedo
+   0.5; later stages: the previous stage resampled with ``dr.resample``), held by one
+   :class:`~npr_mi.field.grid.Field` whose grids are bound to the optimiser's tensors;
+2. shadow grids from the current σ (refreshed every ``shadow_refresh`` steps);
+3. ``iterations[s]`` calls of :func:`step`: ``batch_rays`` random training rays (seeded
+   by ``(seed, stage, step)``) rendered with the ``field_fit`` integrator (primal), the
+   ray losses of :mod:`npr_mi.fit.losses` on their colours/opacities, the ray adjoints
+   back-propagated by radiative backpropagation, the grid regularisers, one Adam step
+   and the projection of the parameters onto their ranges;
+4. a checkpoint (atomic) of the stage result.
+
+After the grid stages, an optional shading-refinement stage (``refine_iterations``)
+freezes σ and shades with the field's normal grid.  Learning rates are multiplied by
+``lr_decay_per_stage`` at each grid stage; Adam state is reset at every stage, so a
+resumed fit replays exactly the same steps as an uninterrupted one.
+
+Reproducibility: with one Dr.Jit thread (``dr.set_thread_count(1)``) a fit with the
+same data, config and seed is bit-identical from run to run (and a resumed fit equals
+an uninterrupted one bit for bit).  With several threads the gradient scatters are
+float atomics whose summation order varies, so parameters and metrics agree only
+within a tolerance (about 1e-3 relative on the grids of the tests).
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..field.grid import Field, clamp_sigma
+from ..field.normals import normal_blur_voxels, smoothed_normals
+from ..field.shading_model import ShadingModel
+from ..jit import aligned
+from ..utils import note, progress
+from . import losses
+from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
+from .config import FitConfig, preset as make_preset
+from .data import FitData, Rays, fit_data
+from .hull import hull_mask, visual_hull
+from .params import initial_params, result_field, stage_field, upload, upsample
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit_field`.
+
+    Attributes
+    ----------
+    field : Field
+        The fitted grids; ``meta`` holds the config, lights, environment and stats.
+    model : ShadingModel
+        ``ShadingModel.from_field(field)``: the shading state the field carries (renders the fit).
+    params : dict
+        Final parameters as numpy arrays (grids ``(Z, Y, X, C)``).
+    stats : list of dict
+        Per stage: ``stage, resolution, iterations, seconds, kind, loss`` (mean of the last 20
+        steps), ``loss_first`` (first step), ``psnr`` (training PSNR of the last 20 steps).
+    """
+
+    field: Field
+    model: ShadingModel
+    params: dict
+    stats: list
+
+
+# ----------------------------------------------------------------- model ---
+def _model_for(data: FitData, cfg: FitConfig, field: Field, specular: bool | None = None) -> ShadingModel:
+    spec = cfg.specular and not data.diffuse_only if specular is None else specular
+    m = ShadingModel(field, data.lights, specular=spec, f0=cfg.fixed_f0, sh_degree=cfg.sh_degree,
+                     fit_sun=cfg.fit_sun, background=cfg.background)
+    m.ambient_occlusion = bool(cfg.ambient_occlusion)
+    return m
+
+
+# ----------------------------------------------------------------- stage ---
+@dataclass
+class Stage:
+    """What the steps of one stage share (built by :func:`begin_stage`)."""
+
+    index: int
+    resolution: int
+    refine: bool
+    iterations: int
+    model: ShadingModel
+    integrator: object
+    opt: object
+    fixed: dict
+    carve: object
+    normal_ref: object
+    cfg: FitConfig
+    rays: Rays
+    seed: int
+
+    @property
+    def fits_sigma(self) -> bool:
+        return "sigma" in self.opt.keys()
+
+    def params_numpy(self, like: dict) -> dict:
+        """The current parameters as numpy arrays shaped as in ``like``."""
+        return {k: np.array(self.opt[k] if k in self.opt else self.fixed[k], np.float32).reshape(like[k].shape)
+                for k in like}
+
+
+_LR = {"sigma": "lr_sigma", "albedo": "lr_albedo", "roughness": "lr_roughness", "env": "lr_light",
+       "sun_dir": "lr_light", "sun_E": "lr_light", "normal": "lr_normal"}
+
+
+def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: ShadingModel,
+                integrator, rays: Rays, hull, seed: int) -> tuple[Stage, dict]:
+    """Grids at the stage's resolution, a fresh Adam, bound parameters, carve mask, shadows."""
+    n_grid = len(cfg.resolutions)
+    refine = index == n_grid
+    R = cfg.resolutions[min(index, n_grid - 1)]
+    params = upsample(params, R)
+    decay = cfg.lr_decay_per_stage ** min(index, n_grid - 1)
+    normal0 = None
+    if refine:
+        normal0 = smoothed_normals(params["sigma"][..., 0], normal_blur_voxels(cfg.normal_grid_blur, R),
+                                   cfg.normal_sigma_sat)
+        if "normal" not in params:
+            params["normal"] = normal0
+    model.field = stage_field(data, params)
+    model.use_normal_grid = refine
+    frozen = set(cfg.frozen)
+    opt = mi.ad.Adam(lr=1.0)
+    fixed = {}
+    for k, v in params.items():
+        group = "sun" if k.startswith("sun") else k
+        if group in frozen or (refine and k == "sigma") or (k == "normal" and cfg.lr_normal <= 0):
+            fixed[k] = upload(v)
+        else:
+            opt[k] = upload(v)
+            opt.set_learning_rate({k: getattr(cfg, _LR[k]) * decay})
+    model.set_params({**fixed, **{k: opt[k] for k in opt.keys()}})
+    carve = None
+    if hull is not None and "sigma" in opt.keys():
+        carve = mi.TensorXf(aligned(hull_mask(hull, R, dilate=2).astype(np.float32)[..., None]))
+    model.refresh_shadows(cfg.light_grid_res)
+    normal_ref = None
+    if "normal" in opt.keys() and cfg.weights.normal_prior > 0:
+        normal_ref = mi.TensorXf(aligned(normal0))
+    n_it = cfg.refine_iterations if refine else cfg.iterations[index]
+    return Stage(index, R, refine, n_it, model, integrator, opt, fixed, carve, normal_ref, cfg,
+                 rays, seed), params
+
+
+def step(st: Stage, it: int) -> tuple[float, float]:
+    """Step ``it`` of stage ``st``: one batch, the losses, radiative backpropagation, Adam, projection.
+
+    Returns
+    -------
+    loss : float
+        The ray loss of the batch (photometric, alpha and entropy terms, weighted).
+    mse : float
+        Mean squared colour error of the batch (for the training PSNR).
+    """
+    cfg, w, opt, model = st.cfg, st.cfg.weights, st.opt, st.model
+    B = int(cfg.batch_rays)
+    idx, jit = st.rays.draw(st.seed, st.index, it, B)
+    o, d, target, alpha = st.rays.batch(idx)
+    jitter = mi.Float(aligned(jit))
+    if st.fits_sigma and it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
+        model.refresh_shadows(cfg.light_grid_res)
+    # primal march, then the loss on the ray values and its adjoints δL, δA
+    with dr.suspend_grad():
+        L, A = st.integrator.march(dr.ADMode.Primal, o, d, jitter)
+        dr.eval(L, A)
+    dr.enable_grad(L, A)
+    loss = w.photometric * losses.photometric_l1(L, target)
+    if w.alpha > 0:
+        loss += w.alpha * losses.alpha_l1(A, alpha)
+    if w.entropy > 0:
+        loss += w.entropy * losses.opacity_entropy(A)
+    mse = dr.mean(dr.sum(dr.square(dr.detach(L) - target)) / 3.0)
+    dr.backward(loss)
+    δL, δA = dr.grad(L), dr.grad(A)
+    dr.disable_grad(L, A)
+    δN = mi.Float(w.normal / B) if w.normal > 0 else None
+    st.integrator.march(dr.ADMode.Backward, o, d, jitter, δL=δL, δA=δA, L_total=L, A_total=A, δN=δN)
+    # grid regularisers (total variation every tv_every-th step with tv_every× the weight)
+    reg = []
+    if it % cfg.tv_every == 0:
+        if w.tv_sigma > 0 and "sigma" in opt:
+            reg.append((cfg.tv_every * w.tv_sigma) * losses.total_variation(opt["sigma"]))
+        if w.tv_albedo > 0 and "albedo" in opt:
+            reg.append((cfg.tv_every * w.tv_albedo) * losses.total_variation(opt["albedo"]))
+    if st.normal_ref is not None:
+        reg.append(w.normal_prior * losses.normal_prior(opt["normal"], st.normal_ref))
+    if reg:
+        total = reg[0]
+        for r in reg[1:]:
+            total = total + r
+        dr.backward(total)
+    for k in opt.keys():
+        g = dr.grad(opt[k])
+        dr.set_grad(opt[k], dr.select(dr.isfinite(g), g, 0.0))
+    opt.step()
+    # projection onto the parameter ranges (σ: the field's sanitiser, then the hull carve)
+    if "sigma" in opt:
+        s_new = clamp_sigma(opt["sigma"])
+        opt["sigma"] = s_new * st.carve if st.carve is not None else s_new
+    for k in ("albedo", "roughness"):
+        if k in opt:
+            opt[k] = dr.clip(opt[k], 0.0, 1.0)
+    if "normal" in opt:
+        opt["normal"] = dr.clip(opt["normal"], -1.0, 1.0)
+    model.set_params({k: opt[k] for k in opt.keys()})
+    return float(loss[0]), float(mse[0])
+
+
+# ------------------------------------------------------------------- fit ---
+def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
+              checkpoint: str | os.PathLike | None = None, resume: bool = False,
+              specular: bool | None = None, callback=None, stop_after_stage: int | None = None,
+              desc: str = "fit") -> FitResult:
+    """Fit a field to ``data`` (see the module docstring for the stages).
+
+    Reproducible: with ``dr.set_thread_count(1)`` the same data, config and seed give a
+    bit-identical field (resumed or not); with several threads the float-atomic gradient
+    scatters make parameters and metrics agree only within a tolerance.
+
+    Parameters
+    ----------
+    data : FitData
+    config : FitConfig, optional
+        Defaults to ``FitConfig()`` (the ``default`` preset).
+    seed : int
+        Seed of the ray batches and jitter.
+    checkpoint : path, optional
+        Checkpoint file written (atomically) after each stage.
+    resume : bool
+        Continue from ``checkpoint`` if it exists (it must come from the same config,
+        seed and data).
+    specular : bool, optional
+        Override the config/dataset choice of a specular lobe.
+    callback : callable, optional
+        ``callback(stage, field, model, stats_entry)`` after each stage (outside the timing).
+    stop_after_stage : int, optional
+        Stop after this stage (used to test resuming).
+    desc : str
+        Progress bar label.
+    """
+    cfg = config if config is not None else make_preset("default")
+    if not isinstance(cfg, FitConfig):
+        raise ValueError(f"config: expected a FitConfig, got {type(cfg).__name__}")
+    if not isinstance(data, FitData):
+        raise ValueError(f"data: expected a FitData, got {type(data).__name__}")
+    if resume and checkpoint is None:
+        raise ValueError("resume: needs a checkpoint path")
+    seed = int(seed)
+    digest = data.digest()
+    rays = Rays(data, cfg.background)
+    ck = Path(checkpoint) if checkpoint is not None else None
+
+    start, stats, params = 0, [], None
+    if resume and ck is not None and ck.exists():
+        header, params = load_checkpoint(ck)
+        if header["config"] != cfg.to_dict() or header["seed"] != seed or header["digest"] != digest:
+            raise ValueError(f"checkpoint {ck}: made by a fit with another config, seed or dataset")
+        start = int(header["stage"]) + 1
+        stats = list(header["stats"])
+    spec = cfg.specular and not data.diffuse_only if specular is None else bool(specular)
+    if params is None:
+        params = initial_params(data, cfg, spec, unknown_lights=not data.lights)
+    model = _model_for(data, cfg, stage_field(data, params), spec)
+    integ = mi.load_dict({"type": "field_fit", "step_scale": float(cfg.step_scale),
+                          "normal_weight": float(cfg.weights.normal)})
+    integ.model = model
+    hull = None
+    if cfg.hull_carve:
+        hull = visual_hull(data.cameras, data.images[..., 3], data.bbox_min, data.bbox_max,
+                           max(64, cfg.resolutions[0]), cfg.hull_threshold, supersample=1)
+
+    n_stages = len(cfg.resolutions) + int(cfg.refine_iterations > 0)
+    for index in range(start, n_stages):
+        t_stage = time.perf_counter()
+        st, params = begin_stage(index, params, data, cfg, model, integ, rays, hull, seed)
+        losses_, mses = [], []
+        bar = progress(range(st.iterations), desc=f"{desc} {st.resolution}³" + (" refine" if st.refine else ""),
+                       leave=False)
+        for it in bar:
+            lv, mv = step(st, it)
+            losses_.append(lv)
+            mses.append(mv)
+            if it % 10 == 0 or it == st.iterations - 1:
+                bar.set_postfix(loss=f"{lv:.4f}",
+                                psnr=f"{-10 * math.log10(max(np.mean(mses[-20:]), 1e-10)):.2f}")
+        params = st.params_numpy(params)
+        seconds = time.perf_counter() - t_stage
+        tail = mses[-max(1, min(20, len(mses))):] if mses else [float("nan")]
+        entry = {"stage": index, "resolution": st.resolution, "iterations": st.iterations,
+                 "seconds": seconds, "kind": "refine" if st.refine else "grid",
+                 "loss": float(np.mean(losses_[-20:])) if losses_ else float("nan"),
+                 "loss_first": float(losses_[0]) if losses_ else float("nan"),
+                 "psnr": float(-10 * math.log10(max(float(np.mean(tail)), 1e-10)))}
+        stats.append(entry)
+        if ck is not None:
+            save_checkpoint(ck, index, params, cfg.to_dict(), seed, digest, stats)
+        if callback is not None:
+            f = result_field(params, cfg, data, seed, stats, spec)
+            callback(index, f, ShadingModel.from_field(f), entry)
+        if stop_after_stage is not None and index >= stop_after_stage:
+            break
+    field = result_field(params, cfg, data, seed, stats, spec)
+    return FitResult(field, ShadingModel.from_field(field), params, stats)
+
+
+def fit(dataset, out_path, preset: str = "default", resume: bool = False, seed: int = 0,
+        config: FitConfig | None = None, specular: bool | None = None,
+        hide_lights: bool = False, bbox=None) -> FitResult:
+    """Fit ``dataset`` (a directory) and write the field to ``out_path`` (``.npz``).
+
+    ``bbox`` ``(min xyz, max xyz)`` overrides the field box (see :func:`fit_data`).
+
+    Stage checkpoints go to ``out_path + '.ckpt.npz'`` and are removed once the field
+    is written; ``resume=True`` continues from it (and says on stderr when there is none,
+    so the fit starts from scratch).  Temporaries of the checkpoint left by a killed fit
+    are removed first (one line each on stderr).
+    """
+    from ..field.io import save_field
+
+    out_path = Path(out_path)
+    if out_path.suffix != ".npz":
+        raise ValueError(f"out: expected a .npz path, got {out_path}")
+    cfg = config if config is not None else make_preset(preset)
+    data = fit_data(dataset, "train", hide_lights=hide_lights, bbox=bbox)
+    ck = checkpoint_path(out_path)
+    remove_stale_temporaries(ck)
+    if resume and not ck.exists():
+        note(f"no checkpoint {ck} to resume from; starting from scratch")
+    res = fit_field(data, cfg, seed=seed, checkpoint=ck, resume=resume, specular=specular)
+    save_field(res.field, out_path)
+    if ck.exists():
+        ck.unlink()
+    return res

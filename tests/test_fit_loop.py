@@ -1,0 +1,161 @@
+"""The fit loop as parts: reproducibility, hull carving, the alpha and entropy terms, checkpoints."""
+import json
+import subprocess
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from npr_mi.data import sphere_cameras
+from npr_mi.fit import FitData, field_box, fit, fit_field
+from npr_mi.fit.checkpoint import CHECKPOINT_VERSION, checkpoint_path, load_checkpoint, save_checkpoint
+from npr_mi.fit.config import LossWeights, preset
+from npr_mi.fit.hull import hull_mask, visual_hull
+
+RADIUS = 0.6
+LIGHTS = [{"type": "directional", "direction": [-0.4, -1.0, -0.3], "irradiance": [3.0] * 3},
+          {"type": "constant", "radiance": [0.3] * 3}]
+
+
+@pytest.fixture(scope="module")
+def data():
+    cams = sphere_cameras(8, 4.0, np.radians(40), 24, seed=2)
+    scene = mi.load_dict({
+        "type": "scene",
+        "obj": {"type": "sphere", "radius": RADIUS,
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.4, 0.3]}}},
+        "sun": {"type": "directional", "direction": LIGHTS[0]["direction"],
+                "irradiance": {"type": "rgb", "value": [3.0] * 3}},
+        "amb": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3] * 3}},
+        "integrator": {"type": "path", "max_depth": 2, "hide_emitters": True},
+    })
+    imgs = []
+    for c in cams:
+        img = np.array(mi.render(scene, sensor=c.sensor(spp=4)), np.float32)
+        a = img[..., 3:4]
+        imgs.append(np.concatenate([np.where(a > 1e-4, img[..., :3] / np.maximum(a, 1e-4), 0.0), a], -1))
+    lo, hi = field_box(([-RADIUS] * 3, [RADIUS] * 3), margin=1.0)
+    return FitData(cams, np.stack(imgs), LIGHTS, lo, hi, diffuse_only=True)
+
+
+def _tiny(**kw):
+    base = dict(resolutions=(8, 16), iterations=(3, 3), batch_rays=256, shadow_refresh=2, light_grid_res=8)
+    base.update(kw)
+    return preset("fast", **base)
+
+
+def test_one_thread_fit_is_bit_identical(data, tmp_path):
+    n = dr.thread_count()
+    dr.set_thread_count(1)
+    try:
+        cfg = _tiny(refine_iterations=2)
+        a = fit_field(data, cfg, seed=7)
+        b = fit_field(data, cfg, seed=7)
+        ck = tmp_path / "f.ckpt.npz"
+        fit_field(data, cfg, seed=7, checkpoint=ck, stop_after_stage=0)
+        r = fit_field(data, cfg, seed=7, checkpoint=ck, resume=True)
+    finally:
+        dr.set_thread_count(n)
+    assert set(a.params) == set(b.params) == set(r.params) == {"sigma", "albedo", "normal"}
+    for k in a.params:
+        assert np.array_equal(a.params[k], b.params[k]), k
+        assert np.array_equal(a.params[k], r.params[k]), k  # resumed = uninterrupted, bit for bit
+    assert [s["loss"] for s in a.stats] == [s["loss"] for s in b.stats]
+    c = fit_field(data, cfg, seed=8)  # the comparison can fail: another seed, another field
+    assert not np.array_equal(a.params["sigma"], c.params["sigma"])
+
+
+def test_hull_carving_keeps_sigma_inside_the_dilated_hull(data):
+    cfg = _tiny(iterations=(4, 4), lr_sigma=40.0)
+    res = fit_field(data, cfg, seed=0)
+    hull = visual_hull(data.cameras, data.images[..., 3], data.bbox_min, data.bbox_max, 64,
+                       cfg.hull_threshold, supersample=1)
+    free = hull_mask(hull, 16, dilate=2)
+    assert 0.05 < free.mean() < 0.8  # the mask carves a real part of the box
+    sigma = res.params["sigma"][..., 0]
+    assert np.all(sigma[~free] == 0.0) and sigma[free].max() > 1.0
+    # the sphere's own voxels are never carved
+    c = data.bbox_min[0] + (np.arange(16) + 0.5) * (data.bbox_max[0] - data.bbox_min[0]) / 16
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    assert free[np.sqrt(x * x + y * y + z * z) < RADIUS].all()
+    uncarved = fit_field(data, cfg.replace(hull_carve=False), seed=0)
+    assert np.abs(uncarved.params["sigma"][..., 0][~free]).max() > 0.0  # carving did the zeroing
+
+
+def test_hull_mask_of_one_voxel_is_its_block_dilated():
+    hull = np.zeros((8, 8, 8), np.float32)
+    hull[3, 4, 5] = 0.3
+    m = hull_mask(hull, 16, dilate=0)
+    assert m.sum() == 8 and m[6:8, 8:10, 10:12].all()  # one coarse voxel = a 2×2×2 block
+    m1 = hull_mask(hull, 16, dilate=1)
+    assert m1.sum() == 4 ** 3 and m1[5:9, 7:11, 9:13].all()
+
+
+@pytest.mark.parametrize("term", ["alpha", "entropy"])
+def test_a_ray_term_alone_lowers_itself(data, term):
+    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "normal", "entropy")}
+    w = LossWeights(**{**zero, term: 1.0})
+    res = fit_field(data, _tiny(resolutions=(16,), iterations=(25,), batch_rays=1024, weights=w,
+                                lr_sigma=8.0, hull_carve=False), seed=1)
+    s = res.stats[0]
+    assert s["loss"] < 0.8 * s["loss_first"], s  # the stats' loss is that term alone
+    if term == "alpha":  # opacity moved towards the masks: silhouettes of the loose hull shrink
+        from npr_mi.field.march import render_aovs
+
+        op = render_aovs(res.field, data.cameras[0], aovs=("opacity",))["opacity"]
+        start = fit_field(data, _tiny(resolutions=(16,), iterations=(0,), hull_carve=False)).field
+        op0 = render_aovs(start, data.cameras[0], aovs=("opacity",))["opacity"]
+        a = data.images[0, ..., 3]
+        assert np.abs(op - a).mean() < 0.8 * np.abs(op0 - a).mean()
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path):
+    ck = tmp_path / "f.npz.ckpt.npz"
+    params = {"sigma": np.arange(8, dtype=np.float32).reshape(2, 2, 2, 1), "env": np.ones(27, np.float32)}
+    save_checkpoint(ck, 1, params, {"a": 1}, 3, "abc", [{"stage": 0}])
+    header, got = load_checkpoint(ck)
+    assert header == {"version": CHECKPOINT_VERSION, "stage": 1, "config": {"a": 1}, "seed": 3,
+                      "digest": "abc", "stats": [{"stage": 0}]}
+    assert all(np.array_equal(got[k], v) for k, v in params.items())
+    assert [p.name for p in tmp_path.iterdir()] == [ck.name]  # no temporary left
+    ck.write_bytes(ck.read_bytes()[:50])
+    with pytest.raises(ValueError, match=f"checkpoint {ck}: unreadable"):
+        load_checkpoint(ck)
+    with open(ck, "wb") as f:
+        np.savez(f, header=np.frombuffer(json.dumps({"version": 0}).encode(), np.uint8))
+    with pytest.raises(ValueError, match="version 0"):
+        load_checkpoint(ck)
+
+
+def test_fit_removes_stale_temporaries_and_says_resume_starts_fresh(data, tmp_path, capfd):
+    out = tmp_path / "f.npz"
+    ck = checkpoint_path(out)
+    p = subprocess.Popen(["true"])
+    p.wait()  # a process that is gone
+    stale = tmp_path / f".{ck.name}.tmp-{p.pid}-x1y2.npz"
+    stale.write_bytes(b"half a checkpoint")
+    live = tmp_path / f".{ck.name}.tmp-1-x3y4.npz"  # pid 1 is alive: another fit still writing
+    live.write_bytes(b"in progress")
+    fit(data, out, config=_tiny(iterations=(1, 1)), resume=True)
+    err = capfd.readouterr().err
+    assert not stale.exists() and live.exists() and out.is_file() and not ck.exists()
+    assert str(stale) in err and "starting from scratch" in err and str(ck) in err
+
+
+def test_lights_the_model_cannot_shade_fall_back(data):
+    from npr_mi.field.shading_model import ShadingModel
+    from npr_mi.fit import fit_data
+    from npr_mi.shading.lights import model_lights
+
+    env = [{"type": "envmap", "filename": "sky.exr"}, LIGHTS[0]]
+    assert model_lights(env) is None and model_lights([]) is None and model_lights(LIGHTS) == LIGHTS
+    d = fit_data({"cameras": data.cameras, "images": data.images, "lights": env,
+                  "meta": {"bbox": [[-RADIUS] * 3, [RADIUS] * 3]}})
+    assert d.lights == []  # an environment map: the fit estimates the lighting
+    assert fit_data({"cameras": data.cameras, "images": data.images, "lights": LIGHTS}).lights == LIGHTS
+    field = fit_field(data, _tiny(iterations=(1, 0)), seed=0).field
+    own = ShadingModel.from_field(field, lights=env)
+    assert [L["type"] for L in own.lights] == ["directional", "constant"]  # the field's own
+    new = ShadingModel.from_field(field, lights=[{"type": "point", "position": [0, 3, 0], "intensity": 5.0}])
+    assert [L["type"] for L in new.lights] == ["point"]

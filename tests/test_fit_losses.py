@@ -1,0 +1,136 @@
+"""Each loss term of the fit against a closed form or central finite differences (numpy, float64)."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from npr_mi.fit import losses
+
+RNG = np.random.default_rng(0)
+
+
+def _f(a):
+    return mi.Float(np.ascontiguousarray(a, np.float32))
+
+
+def _c3(a):
+    return mi.Color3f(*[_f(a[:, k]) for k in range(3)])
+
+
+def _grad3(v):
+    return np.stack([np.array(dr.grad(v)[k]) for k in range(3)], -1)
+
+
+def _fd(fun, x, h=1e-6):
+    """Central finite differences of a scalar numpy function of an array (float64)."""
+    g = np.zeros_like(x, np.float64)
+    flat = x.reshape(-1)
+    for i in range(flat.size):
+        a, b = flat.copy(), flat.copy()
+        a[i] += h
+        b[i] -= h
+        g.reshape(-1)[i] = (fun(a.reshape(x.shape)) - fun(b.reshape(x.shape))) / (2 * h)
+    return g
+
+
+def test_photometric_l1_value_and_gradient():
+    B = 40
+    L = RNG.uniform(0, 1, (B, 3))
+    t = RNG.uniform(0, 1, (B, 3))
+    Lj = _c3(L)
+    dr.enable_grad(Lj)
+    v = losses.photometric_l1(Lj, _c3(t))
+    dr.backward(v)
+    assert v[0] == pytest.approx(np.abs(L - t).sum(1).mean() / 3.0, rel=1e-5)
+    np.testing.assert_allclose(_grad3(Lj), np.sign(L - t) / (3 * B), rtol=1e-5)  # d|x|/dx = sign x
+
+
+def test_alpha_l1_value_and_gradient():
+    B = 50
+    A = RNG.uniform(0, 1, B)
+    a = (RNG.uniform(0, 1, B) > 0.5).astype(np.float64)
+    Aj = _f(A)
+    dr.enable_grad(Aj)
+    v = losses.alpha_l1(Aj, _f(a))
+    dr.backward(v)
+    assert v[0] == pytest.approx(np.abs(A - a).mean(), rel=1e-5)
+    np.testing.assert_allclose(np.array(dr.grad(Aj)), np.sign(A - a) / B, rtol=1e-5)
+
+
+def test_opacity_entropy_value_and_gradient():
+    eps = losses.ENTROPY_EPS
+    A = np.concatenate([RNG.uniform(0.01, 0.99, 30), [0.0, 1.0, 0.5, 1e-6]])
+    B = len(A)
+
+    def H(x):
+        x = np.clip(x, eps, 1 - eps)
+        return np.mean(-(x * np.log(x) + (1 - x) * np.log(1 - x)))
+
+    Aj = _f(A)
+    dr.enable_grad(Aj)
+    v = losses.opacity_entropy(Aj)
+    dr.backward(v)
+    assert v[0] == pytest.approx(H(A), rel=1e-5)
+    g = np.array(dr.grad(Aj))
+    inner = (A > 1e-3) & (A < 1 - 1e-3)
+    # closed form inside the clip: dH/da = ln((1 − a) / a) / B; zero where the clip holds
+    np.testing.assert_allclose(g[inner], np.log((1 - A[inner]) / A[inner]) / B, rtol=1e-3)
+    np.testing.assert_allclose(g[inner], _fd(H, A)[inner], rtol=1e-3)
+    assert np.all(g[~inner & ((A <= eps) | (A >= 1 - eps))] == 0.0)
+    assert losses.opacity_entropy(_f([0.5]))[0] == pytest.approx(np.log(2), rel=1e-6)
+
+
+def test_total_variation_value_and_gradient():
+    x = RNG.normal(size=(3, 4, 5, 2))
+
+    def tv(a):
+        return sum(np.mean(np.diff(a, axis=ax) ** 2) for ax in range(3))
+
+    t = mi.TensorXf(np.ascontiguousarray(x, np.float32))
+    dr.enable_grad(t)
+    v = losses.total_variation(t)
+    dr.backward(v)
+    assert v[0] == pytest.approx(tv(x), rel=1e-5)
+    g = np.array(dr.grad(t)).reshape(x.shape)
+    np.testing.assert_allclose(g, _fd(tv, x), rtol=1e-3, atol=1e-6)
+    # a constant grid has no variation; a ramp along x has (Δ)² per pair
+    assert losses.total_variation(mi.TensorXf(np.full((4, 4, 4, 1), 3.0, np.float32)))[0] == 0.0
+    ramp = np.broadcast_to(np.arange(4, dtype=np.float32)[None, None, :, None] * 0.5, (4, 4, 4, 1))
+    assert losses.total_variation(mi.TensorXf(np.ascontiguousarray(ramp)))[0] == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="Z, Y, X, C"):
+        losses.total_variation(mi.TensorXf(np.zeros((4, 4, 4), np.float32)))
+
+
+def test_normal_prior_value_and_gradient():
+    n = RNG.normal(size=(3, 3, 3, 3))
+    ref = RNG.normal(size=(3, 3, 3, 3))
+    t = mi.TensorXf(np.ascontiguousarray(n, np.float32))
+    dr.enable_grad(t)
+    v = losses.normal_prior(t, mi.TensorXf(np.ascontiguousarray(ref, np.float32)))
+    dr.backward(v)
+    assert v[0] == pytest.approx(np.mean((n - ref) ** 2), rel=1e-5)
+    np.testing.assert_allclose(np.array(dr.grad(t)).reshape(n.shape), 2 * (n - ref) / n.size, rtol=1e-4)
+    with pytest.raises(ValueError, match="reference"):
+        losses.normal_prior(t, mi.TensorXf(np.zeros((2, 3, 3, 3), np.float32)))
+
+
+def test_normal_consistency_value_and_gradient():
+    B = 30
+    w = RNG.uniform(0, 1, B)
+    n = RNG.normal(size=(B, 3))
+    d = RNG.normal(size=(B, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+
+    def term(nn):
+        c = np.maximum(np.sum(nn * d, 1), 0.0)
+        return np.sum(w * c * c)
+
+    nj = mi.Vector3f(*[_f(n[:, k]) for k in range(3)])
+    dr.enable_grad(nj)
+    v = losses.normal_consistency(_f(w), nj, mi.Vector3f(*[_f(d[:, k]) for k in range(3)]))
+    dr.backward(dr.sum(v))
+    np.testing.assert_allclose(np.array(v), w * np.maximum(np.sum(n * d, 1), 0) ** 2, rtol=1e-5, atol=1e-7)
+    g = np.stack([np.array(dr.grad(nj)[k]) for k in range(3)], -1)
+    np.testing.assert_allclose(g, _fd(term, n), rtol=1e-3, atol=1e-6)
+    facing = np.sum(n * d, 1) <= 0  # normals facing the camera cost nothing
+    assert np.all(np.array(v)[facing] == 0.0) and facing.any()
