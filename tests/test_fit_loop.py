@@ -159,3 +159,28 @@ def test_lights_the_model_cannot_shade_fall_back(data):
     assert [L["type"] for L in own.lights] == ["directional", "constant"]  # the field's own
     new = ShadingModel.from_field(field, lights=[{"type": "point", "position": [0, 3, 0], "intensity": 5.0}])
     assert [L["type"] for L in new.lights] == ["point"]
+
+
+def test_digest_sees_the_principal_point(data):
+    import dataclasses
+
+    from npr_mi.data import Camera
+
+    c = data.cameras[0]
+    shifted = Camera(c.c2w, c.width, c.height, c.fov_x, cx=c.cx + 0.5)
+    moved = dataclasses.replace(data, cameras=[shifted] + list(data.cameras[1:]))
+    same = dataclasses.replace(data, cameras=[Camera(c.c2w, c.width, c.height, c.fov_x)] + list(data.cameras[1:]))
+    assert moved.digest() != data.digest()  # a checkpoint of other intrinsics must not resume
+    assert same.digest() == data.digest()
+
+
+def test_a_field_without_lights_needs_lights_to_be_shaded():
+    from npr_mi.field import Field
+    from npr_mi.field.shading_model import ShadingModel
+
+    f = Field(np.full(3, -1.0), np.full(3, 1.0), np.ones((4, 4, 4), np.float32),
+              albedo=np.full((4, 4, 4, 3), 0.5, np.float32))
+    with pytest.raises(ValueError, match="lights"):
+        ShadingModel.from_field(f)  # no fitted environment, no lights given
+    m = ShadingModel.from_field(f, lights=LIGHTS)  # the dataset's lights shade it
+    assert not m.unknown_lights

@@ -153,6 +153,10 @@ class ShadingModel:
                     sh_degree=m.get("sh_degree", 2), fit_sun="sun_dir" in m, background=bg)
         model.ambient_occlusion = bool(cfg.get("ambient_occlusion", False))
         model.use_normal_grid = shades_with_normal_grid(field)
+        missing = [k for k in ("env", "sun_dir", "sun_E") if k in model.needed_params() and k not in m]
+        if missing:
+            raise ValueError("lights: the field has no fitted lights and none were given "
+                             "(use a dataset with lights.json, or fit with the lights hidden)")
         model.set_params({k: upload(m[k]) for k in ("env", "sun_dir", "sun_E")
                           if k in m and k in model.needed_params()})
         model.refresh_shadows(int(cfg.get("light_grid_res", 64)))

@@ -72,6 +72,8 @@ class FitData:
         for c in self.cameras:
             h.update(np.asarray(c.c2w, np.float64).tobytes())
             h.update(np.float64(c.fov_x).tobytes())
+            if not c.centred:  # non-square pixels or an off-centre principal point
+                h.update(np.asarray([c.fy, c.cx, c.cy], np.float64).tobytes())
         h.update(json.dumps(jsonable(self.lights), sort_keys=True).encode())
         h.update(self.bbox_min.tobytes() + self.bbox_max.tobytes())
         return h.hexdigest()[:16]
