@@ -296,7 +296,15 @@ def test_sigint_is_one_line_and_exit_130(world, tmp_path):
     t0 = time.monotonic()
     while not list(tmp_path.glob(".o.tmp-*/train/r_0.png")) and time.monotonic() - t0 < 120:
         time.sleep(0.05)  # interrupt in the middle of the renders
-    p.send_signal(signal.SIGINT)
+    # Mitsuba winds a render down on SIGINT instead of raising (its own handler is installed while it
+    # renders), so an interrupt that lands inside a render is repeated until the run stops
+    for _ in range(20):
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout=3)
+            break
+        except subprocess.TimeoutExpired:
+            continue
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130 and err == "npr-mi: interrupted\n", (p.returncode, err)
     assert list(tmp_path.iterdir()) == []  # the half-written dataset and the lock are gone
