@@ -480,6 +480,19 @@ def read_view(root: Path, fr: dict, where: str, opts, size=None):
     return rgba, src, img_path
 
 
+def read_frame(root: Path, tf: dict, tf_path: Path, fr: dict, i: int, opts, size=None):
+    """Frame ``i`` of a transforms file: its validated pose, RGBA image and camera.
+
+    Returns ``(rgba, mask_source, image_path, camera)``; errors name the file and the frame.
+    """
+    v = fr.get("file_path")
+    name = repr(v) if isinstance(v, str) and len(v) < 200 else "the frame"
+    c2w = validate_pose(fr.get("transform_matrix"), f"{tf_path}: frames[{i}].transform_matrix of {name}")
+    rgba, src, img_path = read_view(root, fr, f"{tf_path.name} frames[{i}]", opts, size)
+    cam = frame_camera(tf, fr, c2w, rgba.shape[:2], f"{tf_path}: frames[{i}]", str(tf_path), img_path)
+    return rgba, src, img_path, cam
+
+
 def read_meta(root: Path) -> dict:
     """``meta.json`` of a dataset folder (``{}`` when absent), its ``bbox`` hint validated."""
     p = root / "meta.json"

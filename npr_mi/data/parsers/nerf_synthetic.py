@@ -22,8 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import (Dataset, DatasetError, frame_camera, read_json, read_lights_of, read_meta, read_view,
-                     safe_path, validate_pose)
+from .common import Dataset, DatasetError, read_frame, read_json, read_lights_of, read_meta, safe_path
 from .masks import MaskOptions, check_not_all_opaque
 
 #: Ground-truth layers an npr-mi dataset's EXR must hold.
@@ -82,15 +81,11 @@ def load(root, split: str = "train", gt: bool = True, opts: MaskOptions | None =
     any_gt = False
     first_image = None
     for i, fr in enumerate(tf["frames"]):
-        where = f"{tf_path.name} frames[{i}]"
-        c2w = validate_pose(fr.get("transform_matrix"),
-                            f"{tf_path}: frames[{i}].transform_matrix of {_fp(fr)}")
-        rgba, src, img_path = read_view(root, fr, where, opts, size)
+        rgba, src, img_path, cam = read_frame(root, tf, tf_path, fr, i, opts, size)
         first_image = first_image or img_path
         if size is None:
             size = rgba.shape[:2]
-        cams.append(frame_camera(tf, fr, c2w, rgba.shape[:2], f"{tf_path}: frames[{i}]", str(tf_path),
-                                 img_path))
+        cams.append(cam)
         images.append(rgba)
         srcs.append(src)
         fps.append(fr["file_path"])
@@ -110,11 +105,6 @@ def load(root, split: str = "train", gt: bool = True, opts: MaskOptions | None =
             "mask_source": srcs[0]}
     return Dataset(cameras=cams, images=images, gt=gts if any_gt else None,
                    lights=read_lights_of(root, opts), meta=meta, file_paths=fps)
-
-
-def _fp(fr: dict) -> str:
-    v = fr.get("file_path")
-    return repr(v) if isinstance(v, str) and len(v) < 200 else "the frame"
 
 
 def _read_gt(root: Path, fr: dict, size, tf_path: Path, i: int, opts: MaskOptions) -> dict:

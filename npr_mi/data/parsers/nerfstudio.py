@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import (Dataset, DatasetError, _short, frame_camera, number, read_json, read_lights_of,
-                     read_meta, read_view, validate_pose)
+from .common import (Dataset, DatasetError, _short, number, read_frame, read_json, read_lights_of,
+                     read_meta)
 from .masks import MaskOptions, check_not_all_opaque
 
 TRAIN_FRACTION = 0.9
@@ -124,13 +124,9 @@ def load(root, split: str = "train", gt: bool = True, opts: MaskOptions | None =
     for j in chosen:
         i = order[j]
         fr = frames[i]
-        where = f"{tf_path.name} frames[{i}]"
-        c2w = validate_pose(fr.get("transform_matrix"),
-                            f"{tf_path}: frames[{i}].transform_matrix of {fr['file_path'][:200]!r}")
-        rgba, src, img_path = read_view(root, fr, where, opts)
+        rgba, src, img_path, cam = read_frame(root, tf, tf_path, fr, i, opts)
         first_image = first_image or img_path
-        cams.append(frame_camera(tf, fr, c2w, rgba.shape[:2], f"{tf_path}: frames[{i}]", str(tf_path),
-                                 img_path))
+        cams.append(cam)
         if images and rgba.shape != images[0].shape:
             raise DatasetError(f"{img_path}: image is {rgba.shape[1]}x{rgba.shape[0]}, expected "
                                f"{images[0].shape[1]}x{images[0].shape[0]} like the rest of the {split!r} split")
