@@ -13,6 +13,13 @@ Also: F against σ_min ∈ {2, 4, 6, 8, 10} (σ scan) and α_min ∈ {0.05, …,
 per pixel against a fixed full-box sweep.  Optionally (``--fit FIT.npz:SCENE``) the same detector
 comparison on a fitted field.
 
+Creases (``--crease-fit FIT.npz:DATASET``, repeatable; ``--creases-only`` runs just this section and
+writes ``benchmarks/results/edges_creases.json``): on a fitted field seen from its dataset's test
+orbit, crease P/R/F at 1.5 px against the dataset's ground-truth crease PNGs, flicker across the
+orbit and time per frame, for Sobel and Canny on the field's normal map and for the volume
+detector (:func:`npr_mi.edges.creases.field_creases`) on the field's own normals, plus F against the
+volume detector's ``offset`` (voxels) and ``crease_angle``.
+
 Writes ``benchmarks/results/edges_time_vs_error.json`` and ``edges_time_vs_error.png``.
 Run: ``python benchmarks/edges_time_vs_error.py [--views 16] [--res 256] [--quick]``.
 """
@@ -33,6 +40,7 @@ import mitsuba as mi  # noqa: E402
 
 from npr_mi.data import DatasetConfig  # noqa: E402
 from npr_mi.data.gt_lines import mesh_lines  # noqa: E402
+from npr_mi.edges.creases import CreaseConfig, field_creases  # noqa: E402
 from npr_mi.edges.image import depth_edges, normal_edges  # noqa: E402
 from npr_mi.edges.scan import ScanConfig, scan  # noqa: E402
 from npr_mi.field.march import render_aovs  # noqa: E402
@@ -103,7 +111,116 @@ def run_detectors(field, cams, gts, scan_cfgs: dict):
                                  g["crease"], tol=TOL) for a, g in zip(aovs, gts)])
         out[f"crease-{name}"] = {"F": float(prf[:, 2].mean()), "precision": float(prf[:, 0].mean()),
                                  "recall": float(prf[:, 1].mean())}
+    prf = np.array([line_prf(field_creases(field, c, a["depth"], a["opacity"] > 0.5).lines, g["crease"], tol=TOL)
+                    for c, a, g in zip(cams, aovs, gts)])  # creases from the field's own normals
+    out["crease-volume"] = {"F": float(prf[:, 2].mean()), "precision": float(prf[:, 0].mean()),
+                            "recall": float(prf[:, 1].mean())}
     return out
+
+
+CREASE_OFFSETS = (1.0, 1.5, 2.0, 3.0, 4.0)
+CREASE_ANGLES = (20.0, 25.0, 30.0, 35.0, 40.0)
+
+
+def _prf_rec(prf):
+    prf = np.array(prf)
+    return {"F": float(prf[:, 2].mean()), "precision": float(prf[:, 0].mean()),
+            "recall": float(prf[:, 1].mean()), "F_min": float(prf[:, 2].min())}
+
+
+def crease_detectors(field, cams, gts, cfg: CreaseConfig | None = None, sweep_views: int = 8) -> dict:
+    """Crease P/R/F, flicker and ms per frame: Sobel / Canny on the normal map vs the volume detector.
+
+    ``gts`` are the (H, W) bool ground-truth crease maps of ``cams``.  Times: the detector alone
+    (``ms``) and with the AOV render it reads (``ms_with_aov``: normal+depth+opacity for the image
+    detectors, depth+opacity for the volume one).
+    """
+    cfg = (cfg or CreaseConfig()).validate()
+    aovs, t_full, t_dep = [], [], []
+    for c in cams:
+        t = time.perf_counter()
+        aovs.append(render_aovs(field, c, aovs=("depth", "normal", "opacity")))
+        t_full.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        render_aovs(field, c, aovs=("depth", "opacity"))
+        t_dep.append(time.perf_counter() - t)
+    field_creases(field, cams[0], aovs[0]["depth"], aovs[0]["opacity"] > 0.5, config=cfg)  # warm
+    out = {}
+    for name in ("sobel", "canny", "volume"):
+        lines, depths, times, prf, kinds = [], [], [], [], []
+        for c, a, g in zip(cams, aovs, gts):
+            m = a["opacity"] > 0.5
+            t = time.perf_counter()
+            if name == "volume":
+                r = field_creases(field, c, a["depth"], m, config=cfg)
+                e = r.lines
+                kinds.append(r.kind[e])
+            else:
+                e = normal_edges(a["normal"], m, method=name, depth=a["depth"])
+            times.append(time.perf_counter() - t)
+            lines.append(e)
+            depths.append(view_depth(a["depth"], e, a["depth"]))
+            prf.append(line_prf(e, g, tol=TOL))
+        rec = _prf_rec(prf)
+        rec["flicker"] = float(flicker(lines, depths, cams, tol=TOL))
+        rec["ms"] = 1e3 * float(np.median(times))
+        aov_t = t_dep if name == "volume" else t_full
+        rec["ms_with_aov"] = 1e3 * float(np.median(np.array(times) + np.array(aov_t)))
+        if name == "volume":
+            k = np.concatenate(kinds) if kinds else np.zeros(0)
+            rec["ridge_fraction"] = float(np.mean(k > 0)) if k.size else 0.0
+            rec["config"] = cfg.to_dict()
+        out[name] = rec
+    gt_depths = [view_depth(a["depth"], g, a["depth"]) for a, g in zip(aovs, gts)]
+    out["ground-truth"] = {"flicker": float(flicker(gts, gt_depths, cams, tol=TOL))}
+    idx = np.linspace(0, len(cams), min(sweep_views, len(cams)), endpoint=False).astype(int)
+    sw = {"offset": {}, "crease_angle": {}}
+    for off in CREASE_OFFSETS:
+        sw["offset"][str(off)] = _prf_rec([line_prf(field_creases(
+            field, cams[i], aovs[i]["depth"], aovs[i]["opacity"] > 0.5, config=cfg, offset=off).lines,
+            gts[i], tol=TOL) for i in idx])
+    for ang in CREASE_ANGLES:
+        sw["crease_angle"][str(ang)] = _prf_rec([line_prf(field_creases(
+            field, cams[i], aovs[i]["depth"], aovs[i]["opacity"] > 0.5, config=cfg, crease_angle=ang).lines,
+            gts[i], tol=TOL) for i in idx])
+    sw["along"], sw["normals"] = {}, {}
+    for al in (1, 3):
+        sw["along"][str(al)] = _prf_rec([line_prf(field_creases(
+            field, cams[i], aovs[i]["depth"], aovs[i]["opacity"] > 0.5, config=cfg, along=al).lines,
+            gts[i], tol=TOL) for i in idx])
+    for nm in ("grid", "cubic") if field.has("normal") else ("cubic",):
+        sw["normals"][nm] = _prf_rec([line_prf(field_creases(
+            field, cams[i], aovs[i]["depth"], aovs[i]["opacity"] > 0.5, config=cfg, normals=nm).lines,
+            gts[i], tol=TOL) for i in idx])
+    out["sweep"] = sw
+    return out
+
+
+def crease_section(specs, views: int | None, cfg: CreaseConfig | None = None) -> dict:
+    """:func:`crease_detectors` for each ``FIT.npz:DATASET`` spec, on the dataset's test split."""
+    from npr_mi.data.parsers import load_dataset
+    from npr_mi.field.io import load_field
+
+    res = {}
+    for spec in specs:
+        path, ds_path = spec.rsplit(":", 1)
+        ds = load_dataset(ds_path, "test")
+        n = len(ds) if views is None else min(views, len(ds))
+        cams, gts = ds.cameras[:n], [g["crease"] for g in ds.gt[:n]]
+        field = load_field(path)
+        rec = crease_detectors(field, cams, gts, cfg)
+        rec["views"], rec["res"] = n, cams[0].width
+        rec["normal_grid"] = bool(field.has("normal"))
+        res[f"{Path(ds_path).name}:{Path(path).name}"] = rec
+        print(f"creases {Path(ds_path).name}: " + ", ".join(
+            f"{k} P={v['precision']:.3f} R={v['recall']:.3f} F={v['F']:.3f} flk={v['flicker']:.3f} "
+            f"{v['ms']:.0f}ms" for k, v in rec.items() if isinstance(v, dict) and "F" in v)
+            + f" | GT flicker {rec['ground-truth']['flicker']:.3f}")
+        print("  sweep offset: " + ", ".join(f"{k}:{v['F']:.3f}" for k, v in rec["sweep"]["offset"].items())
+              + " | crease_angle: " + ", ".join(f"{k}:{v['F']:.3f}" for k, v in rec["sweep"]["crease_angle"].items())
+              + " | along: " + ", ".join(f"{k}:{v['F']:.3f}" for k, v in rec["sweep"]["along"].items())
+              + " | normals: " + ", ".join(f"{k}:{v['F']:.3f}" for k, v in rec["sweep"]["normals"].items()))
+    return res
 
 
 def mean_f(field, cams, gts, cfg):
@@ -199,11 +316,25 @@ def main(argv=None):
     p.add_argument("--fit", action="append", default=[], help="FIT.npz:SCENE — also run on a fitted field")
     p.add_argument("--fit-res", type=int, default=None, help="image size for the fitted fields (default --res)")
     p.add_argument("--quick", action="store_true", help="4 views, no sweeps (a smoke run)")
+    p.add_argument("--crease-fit", action="append", default=[], metavar="FIT.npz:DATASET",
+                   help="crease detectors on a fitted field against its dataset's ground-truth creases")
+    p.add_argument("--creases-only", action="store_true",
+                   help="run only the crease section (--crease-fit) and write edges_creases.json")
     p.add_argument("--only-speed", action="store_true",
                    help="re-measure only the scan timings (spot) and update them in --out")
     p.add_argument("--out", default=str(RESULTS / "edges_time_vs_error.json"))
     a = p.parse_args(argv)
     views = 4 if a.quick else a.views
+    if a.creases_only:
+        if not a.crease_fit:
+            p.error("--creases-only needs at least one --crease-fit FIT.npz:DATASET")
+        out = Path(a.out) if a.out != str(RESULTS / "edges_time_vs_error.json") else RESULTS / "edges_creases.json"
+        res = {"setup": {"views": views, "tol_px": TOL, "crease_config": CreaseConfig().to_dict()},
+               "creases": crease_section(a.crease_fit, views)}
+        with atomic_path(out) as tmp:
+            tmp.write_text(json.dumps(res, indent=2))
+        print(f"wrote {out}")
+        return
     cfgd = DatasetConfig(test_views=views, res=a.res)
     cams = cfgd.cameras("test")
     scan_cfgs = {"scan-sigma": ScanConfig(mode="sigma"), "scan-opacity": ScanConfig(mode="opacity")}
@@ -274,6 +405,8 @@ def main(argv=None):
         rec["sweep_alpha_min"] = {str(al): mean_f(field, fcams, gts, ScanConfig(alpha_min=al)) for al in ALPHA_MINS}
         res["fitted"][f"{sc}:{Path(path).name}"] = rec
         print(f"fitted {sc}: " + json.dumps(rec))
+    if a.crease_fit:
+        res["creases"] = crease_section(a.crease_fit, views)
     out = Path(a.out)
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(res, indent=2))

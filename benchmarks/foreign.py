@@ -26,7 +26,13 @@ options are unchanged.
 
 Run: ``python benchmarks/foreign.py [--scenes spot,cow] [--placements canonical,offset]
 [--lights known,hidden] [--preset default] [--res 256] [--views 48] [--test-views 16]
-[--spp 128] [--iterations N,N] [--small] [--out-root out/foreign]``.
+[--spp 128] [--iterations N,N] [--small] [--out-root out/foreign] [--label NAME]``.
+
+The JSON's ``placement_deltas`` compare every placement with the canonical one (same scene,
+lights and fit options): ``d_psnr``, ``d_albedo_psnr``, ``d_normal_mae_deg``, ``d_mask_iou`` and
+``within_target`` (|Δ| ≤ 0.5 dB on both PSNRs and ≤ 1° on the normals, the target of a fit
+that does not depend on the scene's scale and position).  ``--label`` keeps the fits of one
+version of the code apart from another's on the same datasets (``fit_<lights>_<label>``).
 """
 from __future__ import annotations
 
@@ -141,6 +147,26 @@ def _fmt(v, spec):
     return "-" if v is None else format(v, spec)
 
 
+#: Largest change against the canonical placement that counts as the same accuracy.
+TARGET = {"psnr": 0.5, "albedo_psnr": 0.5, "normal_mae_deg": 1.0}
+
+
+def placement_deltas(rows: list[dict]) -> list[dict]:
+    """Every non-canonical row against the canonical row of the same scene and lights."""
+    base = {(r["scene"], r["lights"]): r for r in rows if r["placement"] == "canonical"}
+    out = []
+    for r in rows:
+        b = base.get((r["scene"], r["lights"]))
+        if r["placement"] == "canonical" or b is None:
+            continue
+        d = {f"d_{m}": (None if r.get(m) is None or b.get(m) is None else r[m] - b[m])
+             for m in ("psnr", "albedo_psnr", "normal_mae_deg", "mask_iou")}
+        ok = all(d[f"d_{m}"] is not None and abs(d[f"d_{m}"]) <= t for m, t in TARGET.items())
+        out.append({"scene": r["scene"], "placement": r["placement"], "lights": r["lights"], **d,
+                    "within_target": bool(ok)})
+    return out
+
+
 def print_table(rows: list[dict]) -> None:
     head = (f"{'set':9} {'scene':11} {'placement':10} {'lights':7} {'psnr':>6} {'alb':>6} {'nrm°':>6} "
             f"{'iou':>6} {'depth':>6} {'fit s':>7}  box")
@@ -230,6 +256,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out-root", default=None,
                     help="datasets and fits (default out/foreign, --small out/foreign_small)")
     ap.add_argument("--json", default=None, help="results file (default benchmarks/results/foreign[_small].json)")
+    ap.add_argument("--label", default="", help="suffix of the fit folders (fit_<lights>_<label>): fits of "
+                    "another version of the code on the same datasets")
     a = ap.parse_args(argv)
     try:
         scenes = _names(a.scenes, TUNING + HELD_OUT, "scenes")
@@ -237,6 +265,8 @@ def main(argv=None) -> int:
         lights = _names(a.lights, LIGHTS, "lights")
     except ValueError as e:
         ap.error(str(e))
+    if a.label and not all(ch.isalnum() or ch in "_-" for ch in a.label):
+        ap.error(f"--label: expected letters, digits, '_' or '-', got {a.label!r}")
     d = SMALL if a.small else {"res": 256, "views": 48, "test_views": 16, "spp": 128, "preset": "default",
                                "iterations": None}
     res, views = a.res or d["res"], a.views or d["views"]
@@ -256,7 +286,7 @@ def main(argv=None) -> int:
             meta = json.loads((st.path / "meta.json").read_text())
             for lt in lights:
                 t0 = time.perf_counter()
-                work = out_root / scene / placement / f"fit_{lt}"
+                work = out_root / scene / placement / (f"fit_{lt}_{a.label}" if a.label else f"fit_{lt}")
                 rep = fit_and_eval(st.path, st.key, work, lt, preset, iterations, eval_light)
                 row = {"scene": scene, "set": "held-out" if scene in HELD_OUT else "tuning",
                        "placement": placement, "lights": lt,
@@ -279,8 +309,10 @@ def main(argv=None) -> int:
                                     "half1.5": "half-size 1.5", "offset": "half-size 1 at (0.3, -0.2, 0.25)"},
                      "hidden_eval_lights": ("fitted (npr-mi eval --light fitted)" if eval_light else
                                             "the dataset's lights: npr-mi eval has no --light option, so hidden-"
-                                            "light fits are re-shaded with the original lights")},
+                                            "light fits are re-shaded with the original lights"),
+                     "label": a.label, "target": TARGET},
         "rows": rows,
+        "placement_deltas": placement_deltas(rows),
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     with atomic_path(json_path) as tmp:
@@ -288,6 +320,10 @@ def main(argv=None) -> int:
     plot(rows, json_path.with_suffix(".png"))
     print()
     print_table(rows)
+    for d in result["placement_deltas"]:
+        print(f"{d['scene']:11} {d['placement']:8} {d['lights']:7} Δpsnr {_fmt(d['d_psnr'], '+6.2f')} "
+              f"Δalb {_fmt(d['d_albedo_psnr'], '+6.2f')} Δnrm {_fmt(d['d_normal_mae_deg'], '+6.2f')}° "
+              f"ΔIoU {_fmt(d['d_mask_iou'], '+7.4f')}  {'ok' if d['within_target'] else 'MISS'}")
     print(f"\nwrote {json_path} and {json_path.with_suffix('.png')}")
     return 0
 

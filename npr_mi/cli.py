@@ -327,12 +327,14 @@ def _add_eval(sub):
     sp.add_argument("--split", default="test", help="split to measure (default %(default)s)")
     sp.add_argument("--max-views", type=_positive_int("--max-views"), default=None,
                     help="measure only the first N views")
+    sp.add_argument("--light", default=None, choices=("dataset", "fitted"),
+                    help="lights that re-shade the test views: the dataset's, or those the fit estimated "
+                         "and saved in FIT (default: the dataset's when it has usable ones, else fitted)")
     _reader_options(sp)
     sp.set_defaults(func=_cmd_eval)
 
 
 def _cmd_eval(args):
-    import json
     from pathlib import Path
 
     from npr_mi.eval import evaluate
@@ -349,13 +351,23 @@ def _cmd_eval(args):
     if field.albedo is None:
         raise CLIError(f"FIT {args.fit}: holds density only (no albedo grid): eval re-shades the test views "
                        f"with a fitted appearance; measure a field written by npr-mi fit")
-    rep = evaluate(field, _read_dataset(args, args.split), split=args.split, max_views=args.max_views)
+    if args.light == "fitted" and "fit_config" not in (field.meta or {}):
+        raise CLIError(f"argument --light: FIT {args.fit} was not written by npr-mi fit, so it carries no lights")
+    ds = _read_dataset(args, args.split)
+    if args.light == "dataset":
+        from npr_mi.shading.lights import model_lights
+
+        if not model_lights(ds.lights):
+            raise CLIError(f"argument --light: DATASET {args.dataset} has no lights the model can shade with "
+                           f"(no lights.json or an unsupported emitter); use --light fitted")
+    rep = evaluate(field, ds, split=args.split, max_views=args.max_views, lights=args.light or "auto")
     rep, nulled = finite_json(rep)
     keys = ("psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "mask_iou",
             "render_ms_per_frame", "fit_seconds")
     for k in keys:
         v = rep.get(k)
         print(f"{k:>20s}: {v:.4g}" if isinstance(v, float) else f"{k:>20s}: {v}")
+    print(f"{'lights':>20s}: {rep.get('lights')}")
     for k in nulled:
         note(f"{k} is not a finite number (nothing to measure it on) and is reported as null")
     if args.json:
@@ -413,8 +425,9 @@ def _add_render(sub):
     sp = sub.add_parser("render", help="render a fitted field in a style (PNG; EXR for raw AOVs)")
     sp.add_argument("fit", metavar="FIT.npz", help="fitted field file")
     sp.add_argument("--style", default="gooch", choices=RENDER_STYLES, help="style (default %(default)s)")
-    sp.add_argument("--light", default="headlight", metavar="point:x,y,z|dir:x,y,z|headlight",
-                    help="the light of the shading styles (default %(default)s)")
+    sp.add_argument("--light", default="headlight", metavar="point:x,y,z|dir:x,y,z|headlight|fitted",
+                    help="the light of the shading styles; 'fitted': the direction of the sun a fit with "
+                         "hidden lights estimated (default %(default)s)")
     sp.add_argument("--views", default="orbit:8", metavar="test|orbit:N",
                     help="the dataset's test cameras or N orbit views (default %(default)s)")
     sp.add_argument("--dataset", default=None, metavar="DATASET",
@@ -429,8 +442,12 @@ def _add_render(sub):
     sp.add_argument("--edges", default=None, choices=("none", "sobel", "canny", "scan-sigma", "scan-opacity"),
                     help="silhouette lines: on the depth map (sobel, canny) or the volumetric scan "
                          "(default: scan-opacity for --style lines, none otherwise)")
-    sp.add_argument("--creases", default="none", choices=("sobel", "canny", "none"),
-                    help="crease lines from the normal map (default %(default)s)")
+    sp.add_argument("--creases", default="none", choices=("sobel", "canny", "volume", "none"),
+                    help="crease lines: on the normal map (sobel, canny) or from the dihedral angle of the "
+                         "field's own normals at the visible surface (volume) (default %(default)s)")
+    sp.add_argument("--crease-angle", default=None, metavar="DEG",
+                    help="--creases volume: dihedral angle in degrees above which an edge is a crease "
+                         "(default 30)")
     sp.add_argument("--line-weight", default="1,1", metavar="A,B",
                     help="line width in pixels at the nearest,farthest depth (default %(default)s)")
     sp.add_argument("--line-style", default="euclidean", choices=("euclidean", "manhattan"),
@@ -450,6 +467,14 @@ def _cmd_render(args):
 
     if not Path(args.fit).is_file():
         raise CLIError(f"FIT {args.fit}: no such file")
+    if args.light.strip().lower() == "fitted":
+        from npr_mi.field.io import load_field
+        from npr_mi.shading.lights import fitted_light
+
+        try:
+            args.light = fitted_light(load_field(args.fit).meta).spec()
+        except ValueError as e:
+            raise CLIError(f"argument --light: FIT {args.fit}: {str(e).removeprefix('light: ')}")
     try:
         parse_light(args.light)
     except ValueError as e:
@@ -513,7 +538,19 @@ def _cmd_render(args):
     if (edges != "none" or args.creases != "none") and args.style not in tuple(SHADED_STYLES) + ("lines",):
         raise CLIError(f"argument --edges/--creases: lines are drawn on the shaded styles and 'lines', "
                        f"not {args.style}")
-    lines = LinesConfig(edges=edges, creases=args.creases, line_weight=weight, line_style=args.line_style)
+    crease = {}
+    if args.crease_angle is not None:
+        if args.creases != "volume":
+            raise CLIError("argument --crease-angle: only meaningful with --creases volume")
+        try:
+            ang = float(args.crease_angle)
+        except ValueError:
+            ang = float("nan")
+        if not (0.0 < ang < 180.0):
+            raise CLIError(f"argument --crease-angle: expected degrees in (0, 180), got {args.crease_angle!r}")
+        crease["crease_angle"] = ang
+    lines = LinesConfig(edges=edges, creases=args.creases, line_weight=weight, line_style=args.line_style,
+                        crease=crease)
     from npr_mi.utils import check_output
 
     inputs = [("FIT", args.fit), ("--dataset", args.dataset)]

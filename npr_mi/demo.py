@@ -32,9 +32,9 @@ from .utils import atomic_path, finite_json, write_json
 #: Styles of the demo: (folder, style, lines) — lines are (edges, creases).
 DEMO_STYLES = (
     ("blinn_phong", "blinn_phong", ("none", "none")),
-    ("gooch_lines", "gooch", ("scan-opacity", "sobel")),
+    ("gooch_lines", "gooch", ("scan-opacity", "volume")),
     ("toon_lines", "toon", ("scan-opacity", "none")),
-    ("lines", "lines", ("scan-opacity", "sobel")),
+    ("lines", "lines", ("scan-opacity", "volume")),
 )
 DEMO_KEY = "demo.key.json"
 

@@ -2,8 +2,11 @@
 
 :func:`evaluate` renders every test view twice — the AOVs with
 :func:`npr_mi.field.march.render_aovs` (what every style consumes) and the RGB
-re-shaded with the dataset's known lights by the fit's forward model — and
-compares them with the ground truth.
+re-shaded by the fit's forward model — and compares them with the ground truth.
+The RGB is lit by the dataset's lights when it has lights the model can shade
+with (``lights="dataset"``), or by the lights the fit estimated and saved in the
+field (``lights="fitted"``: the SH environment and sun of a fit with hidden
+lights, or the lights a known-light fit used); ``settings.lights`` says which.
 
 Report keys
 -----------
@@ -21,6 +24,7 @@ Report keys
                        the first view includes kernel compilation)
 ``rgb_ms_per_frame``   mean wall milliseconds of one re-shaded RGB render
 ``fit_seconds``        wall seconds of the fit (from the field file), or None
+``lights``             which lights re-shaded the RGB: ``"dataset"`` or ``"fitted"``
 ``views``, ``resolution``, ``split``, ``settings``  what was measured and how
 """
 from __future__ import annotations
@@ -46,8 +50,32 @@ def _usable_lights(lights):
     return model_lights(lights)
 
 
+#: Values of the ``lights`` argument of :func:`evaluate`.
+EVAL_LIGHTS = ("auto", "dataset", "fitted")
+
+
+def _eval_model(field, ds, lights: str, background):
+    """The shading model that re-shades the test views, and which lights it uses."""
+    from .field.shading_model import ShadingModel
+
+    if lights not in EVAL_LIGHTS:
+        raise ValueError(f"lights: expected one of {', '.join(EVAL_LIGHTS)}, got {lights!r}")
+    usable = _usable_lights(ds.lights)
+    if lights == "dataset" and not usable:
+        raise ValueError("lights: the dataset has no lights the model can shade with "
+                         "(no lights.json, or an emitter other than directional, point, constant); "
+                         "use lights='fitted'")
+    if lights == "fitted" or (lights == "auto" and not usable):
+        meta = field.meta or {}
+        if "fit_config" not in meta:
+            raise ValueError("lights: 'fitted' needs a field written by npr-mi fit (it carries the lights)")
+        return ShadingModel.from_field(field, background=background), "fitted"
+    return ShadingModel.from_field(field, lights=usable, background=background), "dataset"
+
+
 def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
-             background=(1.0, 1.0, 1.0), normals: str = "auto", model=None) -> dict:
+             background=(1.0, 1.0, 1.0), normals: str = "auto", model=None,
+             lights: str = "auto") -> dict:
     """Evaluate ``field`` on the ``split`` views of ``dataset``.
 
     Parameters
@@ -65,8 +93,12 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
     normals : str
         Normal mode of the AOV renderer.
     model : ShadingModel, optional
-        Forward model that renders the RGB; default the
-        field's own shaded model lit by the dataset's lights.
+        Forward model that renders the RGB (then ``lights`` only labels the report);
+        default the field's own shaded model lit as ``lights`` says.
+    lights : {'auto', 'dataset', 'fitted'}
+        ``dataset``: the dataset's lights (an error when it has none the model can
+        shade with); ``fitted``: the lights saved in the field (estimated by a fit
+        with hidden lights); ``auto``: the dataset's when usable, else the field's.
 
     Returns
     -------
@@ -74,11 +106,13 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
         See the module docstring for the keys.
     """
     from . import metrics
-    from .field.shading_model import ShadingModel, render_rgb
+    from .field.shading_model import render_rgb
     from .field.grid import Field
     from .field.io import load_field
     from .field.march import render_aovs
 
+    if lights not in EVAL_LIGHTS:
+        raise ValueError(f"lights: expected one of {', '.join(EVAL_LIGHTS)}, got {lights!r}")
     if not isinstance(field, Field):
         field = load_field(field)
     ds = _load(dataset, split)
@@ -88,9 +122,11 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
     if n < 1:
         raise ValueError(f"max_views: must be >= 1, got {max_views}")
     bg = np.asarray(background, np.float32)
-    lights = _usable_lights(ds.lights)
     if model is None:
-        model = ShadingModel.from_field(field, lights=lights, background=tuple(bg.tolist()))
+        model, used = _eval_model(field, ds, lights, tuple(bg.tolist()))
+    else:
+        used = lights if lights in ("dataset", "fitted") else (
+            "dataset" if _usable_lights(ds.lights) else "fitted")
     step_scale = float((field.meta.get("fit_config") or {}).get("step_scale", 0.75))
 
     has_albedo = field.albedo is not None
@@ -135,11 +171,12 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
         "rgb_ms_per_frame": 1e3 * float(np.mean(t_rgb)),
         "fit_seconds": field.meta.get("fit_seconds"),
         "fit_stats": stats,
+        "lights": used,
         "views": n,
         "resolution": [int(ds.images.shape[2]), int(ds.images.shape[1])],
         "split": split,
         "settings": {"background": bg.tolist(), "normals": normals, "aovs": list(EVAL_AOVS),
-                     "lights": "dataset" if lights else "fitted",
+                     "lights": used,
                      "fit_config": field.meta.get("fit_config"),
                      "grid_resolution": list(field.resolution)},
     }

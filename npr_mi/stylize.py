@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .shading.formulas import GOOCH_PRESETS, STYLES as SHADED_STYLES, StyleParams, style_of
-from .shading.lights import parse_light
+from .shading.lights import FITTED, fitted_light, parse_light
 from .images import write_png  # noqa: F401  (the one PNG writer)
 from .utils import atomic_path, progress
 
@@ -343,7 +343,10 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
     out_dir : path
         Output folder.
     light : str, optional
-        ``point:x,y,z``, ``dir:x,y,z`` or ``headlight`` (default).
+        ``point:x,y,z``, ``dir:x,y,z``, ``headlight`` (default) or ``fitted``: the
+        direction of the sun the fit estimated with hidden lights
+        (:func:`npr_mi.shading.lights.fitted_light`; a ``ValueError`` for a field
+        without fitted lights).
     views : str
         ``orbit:N`` or ``test`` (the test cameras of ``dataset``, or of the
         dataset named in the fit's meta as ``dataset``).  ``orbit:N`` follows
@@ -379,7 +382,8 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
     if res is not None and int(res) < 1:
         raise ValueError(f"res: must be >= 1, got {res}")
     kind, n = parse_views(views)
-    light = parse_light(light)
+    use_fitted = isinstance(light, str) and light.strip().lower() == FITTED
+    light = None if use_fitted else parse_light(light)
     bg = parse_background(background)
     if params and style not in SHADED_STYLES:
         raise ValueError(f"param: style {style!r} takes no parameters")
@@ -395,6 +399,8 @@ def render_fit(fit_path, style: str = "gooch", out_dir="render", light=None, vie
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps: must be a finite number > 0, got {fps}")
     field = load_field(fit_path)
+    if use_fitted:
+        light = fitted_light(field.meta)
     if kind == "orbit":
         ds = dataset or (field.meta or {}).get("dataset")
         cams = dataset_orbit(ds, n, res) if ds else None

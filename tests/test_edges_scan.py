@@ -106,7 +106,7 @@ def _reference_sweep(field, camera, r: "ScanResult", cfg: ScanConfig):
     p = p.reshape(-1, 3).astype(np.float32)
     sig = field.eval_sigma(mi.Point3f(*[mi.Float(p[:, k].copy()) for k in range(3)]))
     sig = np.asarray(sig, dtype=np.float64).reshape(h, w, n)
-    sig[sig <= cfg.sigma_eps] = 0.0
+    sig[sig <= r.config["sigma_eps"]] = 0.0  # the world density the scan resolved its default to
     ell = np.min(field.voxel_size)
     A = np.zeros((h, w))
     ever = np.zeros((h, w), bool)
@@ -287,10 +287,13 @@ def test_bad_arguments(sphere_field, cam):
 
 def test_keywords_left_out_take_the_scan_config_defaults(sphere_field, cam):
     small = cam.with_resolution(16, 16)
+    from npr_mi.edges.scan import resolve_config
+
     r = scan(sphere_field, small)
-    assert r.config == ScanConfig().to_dict()  # the defaults are ScanConfig's, written once
+    # the defaults are ScanConfig's, written once (densities resolved for the field's box)
+    assert r.config == resolve_config(ScanConfig(), sphere_field).to_dict()
     r2 = scan(sphere_field, small, A_min=0.3, step=0.05)
-    assert r2.config == ScanConfig(A_min=0.3, step=0.05).to_dict()
+    assert r2.config == resolve_config(ScanConfig(A_min=0.3, step=0.05), sphere_field).to_dict()
     cfg = ScanConfig(mode="sigma", sigma_min=100.0)
     np.testing.assert_array_equal(scan(sphere_field, small, config=cfg).silhouette,
                                   scan(sphere_field, small, mode="sigma", sigma_min=100).silhouette)

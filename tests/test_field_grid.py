@@ -171,3 +171,26 @@ def test_ray_box_hits_misses_and_degenerate_rays():
     assert list(hit.numpy()) == [True, True, False, False, False]
     assert np.allclose(t0.numpy()[:2], [3, 0]) and np.allclose(t1.numpy()[:2], [5, 1])
     assert np.all(np.isfinite(t0.numpy())) and np.all(np.isfinite(t1.numpy()))
+
+
+def test_empty_texels_receive_gradients_and_bad_bound_texels_are_sanitised():
+    # projected descent on σ ≥ 0 must be able to grow density where it is 0 (carved or empty space)
+    f = Field((-1, -1, -1), (1, 1, 1), np.zeros((4, 4, 4), np.float32))
+    t = mi.TensorXf(np.zeros((4, 4, 4, 1), np.float32))
+    dr.enable_grad(t)
+    f.bind("sigma", t, sanitized=True)
+    v = f.eval_sigma(_pts([[0.1, 0.2, 0.3]]))
+    dr.backward(dr.sum(v))
+    g = dr.grad(t).numpy()
+    assert v.numpy()[0] == 0 and g.sum() == pytest.approx(1.0, rel=1e-5) and (g > 0).sum() == 8
+    # an unsanitised tensor with NaN / inf / negative texels reads through clamp_sigma
+    bad = np.full((4, 4, 4, 1), 2.0, np.float32)
+    bad[1:3, 1:3, 1:3, 0] = [[[np.nan, -5.0], [np.inf, 1.0]], [[2.0, np.nan], [-np.inf, 3.0]]]
+    t = mi.TensorXf(bad)
+    dr.enable_grad(t)
+    f.bind("sigma", t)
+    v = f.eval_sigma(_pts([[0.0, 0.0, 0.0]]))
+    dr.backward(dr.sum(v))
+    ref = np.mean(np.clip(np.nan_to_num(bad[1:3, 1:3, 1:3, 0], nan=0.0, posinf=SIGMA_MAX, neginf=0.0), 0, SIGMA_MAX))
+    assert v.numpy()[0] == pytest.approx(ref, rel=1e-5)
+    assert np.all(np.isfinite(dr.grad(t).numpy()))

@@ -32,13 +32,16 @@ def test_extreme_values_and_default_threshold():
     s[0, 0, 0] = np.nan
     s[7, 7, 7] = np.inf
     s[0, 7, 0] = 1e-8
-    occ = build_occupancy(s, factor=2, dilate=0)
+    diag = 2 * np.sqrt(3)
+    occ = build_occupancy(s, factor=2, dilate=0, diagonal=diag)
     assert occ.sum() == 1 and occ[3, 3, 3]
     # default threshold: 0.01 / diagonal
-    s2 = np.full((4, 4, 4), 0.009 / (2 * np.sqrt(3)), np.float32)
-    assert build_occupancy(s2, factor=2).sum() == 0
-    assert build_occupancy(s2 * 1.2, factor=2).all()
-    assert occupied_fraction(build_occupancy(s2 * 1.2, factor=2)) == 1.0
+    s2 = np.full((4, 4, 4), 0.009 / diag, np.float32)
+    assert build_occupancy(s2, factor=2, diagonal=diag).sum() == 0
+    assert build_occupancy(s2 * 1.2, factor=2, diagonal=diag).all()
+    assert occupied_fraction(build_occupancy(s2 * 1.2, factor=2, diagonal=diag)) == 1.0
+    with pytest.raises(ValueError, match="diagonal"):  # no box size is assumed
+        build_occupancy(s2)
 
 
 def test_argument_validation():

@@ -344,8 +344,10 @@ def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, t
     assert [s["kind"] for s in res.stats] == ["grid", "grid", "refine"]
     np.testing.assert_array_equal(res.params["sigma"], part.params["sigma"])  # σ frozen
     assert np.abs(res.params["albedo"] - part.params["albedo"]).max() > 1e-4  # albedo refitted
+    from npr_mi.fit.hull import density_scale  # the saturation is stated in reference units
+
     expect = smoothed_normals(part.params["sigma"][..., 0], 16 * cfg.normal_grid_blur / 64,
-                              cfg.normal_sigma_sat)
+                              cfg.normal_sigma_sat * density_scale(sphere_data.bbox_min, sphere_data.bbox_max))
     np.testing.assert_array_equal(res.field.normal, expect)  # lr_normal 0: the grid stays fixed
     assert shades_with_normal_grid(res.field) and res.model.use_normal_grid
     assert "normal" in res.model.needed_params()

@@ -92,12 +92,14 @@ def test_hull_mask_of_one_voxel_is_its_block_dilated():
     assert m1.sum() == 4 ** 3 and m1[5:9, 7:11, 9:13].all()
 
 
-@pytest.mark.parametrize("term", ["alpha", "entropy"])
-def test_a_ray_term_alone_lowers_itself(data, term):
+# entropy alone: empty texels (σ = 0) receive gradients too, and Adam's near-unit steps at a large
+# rate make them flicker between 0 and lr; a smaller rate over more steps descends (measured 0.49)
+@pytest.mark.parametrize("term,iterations,lr", [("alpha", 25, 8.0), ("entropy", 60, 2.0)])
+def test_a_ray_term_alone_lowers_itself(data, term, iterations, lr):
     zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "normal", "entropy")}
     w = LossWeights(**{**zero, term: 1.0})
-    res = fit_field(data, _tiny(resolutions=(16,), iterations=(25,), batch_rays=1024, weights=w,
-                                lr_sigma=8.0, hull_carve=False), seed=1)
+    res = fit_field(data, _tiny(resolutions=(16,), iterations=(iterations,), batch_rays=1024, weights=w,
+                                lr_sigma=lr, hull_carve=False), seed=1)
     s = res.stats[0]
     assert s["loss"] < 0.8 * s["loss_first"], s  # the stats' loss is that term alone
     if term == "alpha":  # opacity moved towards the masks: silhouettes of the loose hull shrink

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field as dc_field
 import numpy as np
 
 from .compose import compose_gooch, compose_lines, compose_toon
+from .creases import CreaseConfig, field_creases
 from .image import depth_edges, normal_edges
 from .scan import ScanConfig, scan
 from .strokes import depth_range, strokes
@@ -13,7 +14,7 @@ from .strokes import depth_range, strokes
 #: Silhouette detectors of :func:`lines_for_view`.
 EDGE_METHODS = ("none", "sobel", "canny", "scan-sigma", "scan-opacity")
 #: Crease detectors of :func:`lines_for_view`.
-CREASE_METHODS = ("none", "sobel", "canny")
+CREASE_METHODS = ("none", "sobel", "canny", "volume")
 #: Spot distances of the strokes.
 LINE_STYLES = ("euclidean", "manhattan")
 
@@ -27,7 +28,8 @@ def _mask_of(aovs, depth):
 
 def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "none",
                    line_weight=(1.0, 1.0), line_style: str = "euclidean", aovs: dict | None = None,
-                   scan_config: ScanConfig | None = None, crease_weight=None) -> dict:
+                   scan_config: ScanConfig | None = None, crease_weight=None,
+                   crease_config: CreaseConfig | None = None) -> dict:
     """Silhouette and crease strokes of one view.
 
     Parameters
@@ -38,8 +40,9 @@ def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "n
         The view.
     edges : {"none", "sobel", "canny", "scan-sigma", "scan-opacity"}
         Silhouette detector.
-    creases : {"none", "sobel", "canny"}
-        Crease detector (on the normal map).
+    creases : {"none", "sobel", "canny", "volume"}
+        Crease detector: on the normal map (``sobel``, ``canny``) or on the field's own normals
+        at the visible surface points (``volume``, :func:`npr_mi.edges.creases.field_creases`).
     line_weight : (float, float)
         ``(a, b)``: line widths in pixels at the nearest and farthest object depth (Eq. 11).
     line_style : {"euclidean", "manhattan"}
@@ -51,13 +54,18 @@ def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "n
         Scan parameters (its ``mode`` is set from ``edges``).
     crease_weight : (float, float), optional
         Widths of crease lines; default ``line_weight``.
+    crease_config : CreaseConfig, optional
+        Parameters of the ``volume`` crease detector (``crease_angle``, ``offset``, ...).
 
     Returns
     -------
     dict
         ``silhouette`` and ``crease``: (H, W) float32 stroke intensities (``None`` when not asked
         for); ``silhouette_lines``, ``crease_lines``: the (H, W) bool line maps; ``d_range``: the
-        object's depth range used for the widths; ``scan``: the :class:`ScanResult` or ``None``.
+        object's depth range used for the widths; ``scan``: the :class:`ScanResult` or ``None``;
+        ``crease_kind``: (H, W) int8, +1 ridge / −1 valley on the ``volume`` crease lines, and
+        ``ridge``, ``valley``: their stroke intensities apart, for styles that draw them
+        differently (``None`` for the other detectors).
     """
     if edges not in EDGE_METHODS:
         raise ValueError(f"edges: expected one of {', '.join(EDGE_METHODS)}, got {edges!r}")
@@ -71,7 +79,11 @@ def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "n
     need = set()
     if edges in ("sobel", "canny"):
         need |= {"depth", "opacity"}
-    if creases != "none":
+    if creases == "volume":
+        if field is None:
+            raise ValueError("field: the volume crease detector needs a field")
+        need |= {"opacity", "depth"}
+    elif creases != "none":
         need |= {"normal", "opacity", "depth"}
     aovs = dict(aovs or {})
     missing = tuple(k for k in ("depth", "normal", "opacity") if k in need and aovs.get(k) is None)
@@ -104,17 +116,27 @@ def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "n
             sil = depth_edges(depth, mask, method=edges)
             sil_depth = depth
     crease_lines = None
-    if creases != "none":
+    crease_kind = None
+    if creases == "volume":
+        cr = field_creases(field, camera, depth, _mask_of(aovs, depth), config=crease_config)
+        crease_lines, crease_kind = cr.lines, cr.kind
+        if sil is not None:
+            crease_lines &= ~sil
+            crease_kind = crease_kind * crease_lines
+    elif creases != "none":
         crease_lines = normal_edges(aovs["normal"], _mask_of(aovs, depth), method=creases, depth=depth)
         if sil is not None:
             crease_lines &= ~sil
     d_rng = d_rng if d_rng is not None else (0.0, 0.0)
     out = {"silhouette": None, "crease": None, "silhouette_lines": sil, "crease_lines": crease_lines,
-           "d_range": d_rng, "scan": res}
+           "d_range": d_rng, "scan": res, "crease_kind": crease_kind, "ridge": None, "valley": None}
     if sil is not None:
         out["silhouette"] = strokes(sil, sil_depth, a, b, d_rng, line_style)
     if crease_lines is not None:
         out["crease"] = strokes(crease_lines, depth, ca, cb, d_rng, line_style)
+    if crease_kind is not None:
+        for name, k in (("ridge", 1), ("valley", -1)):
+            out[name] = strokes(crease_lines & (crease_kind == k), depth, ca, cb, d_rng, line_style)
     return out
 
 
@@ -134,6 +156,9 @@ class LinesConfig:
         ``euclidean`` or ``manhattan`` spots.
     scan : dict
         :class:`ScanConfig` fields for the scan detectors (``mode`` follows ``edges``).
+    crease : dict
+        :class:`~npr_mi.edges.creases.CreaseConfig` fields for ``creases="volume"``
+        (``crease_angle`` in degrees, default 30; ``offset`` in voxels, ...).
     """
 
     edges: str = "none"
@@ -141,6 +166,7 @@ class LinesConfig:
     line_weight: tuple = (1.0, 1.0)
     line_style: str = "euclidean"
     scan: dict = dc_field(default_factory=dict)
+    crease: dict = dc_field(default_factory=dict)
 
     def validate(self) -> "LinesConfig":
         if self.edges not in EDGE_METHODS:
@@ -151,6 +177,12 @@ class LinesConfig:
             raise ValueError(f"line_style: expected one of {', '.join(LINE_STYLES)}, got {self.line_style!r}")
         self.line_weight = parse_line_weight(self.line_weight)
         ScanConfig(**{**self.scan, "mode": "opacity"}).validate()
+        if not isinstance(self.crease, dict):
+            raise ValueError(f"crease: expected a dict of crease parameters, got {self.crease!r}")
+        bad = sorted(set(self.crease) - set(CreaseConfig().to_dict()))
+        if bad:
+            raise ValueError(f"crease: unknown parameter(s) {', '.join(bad)}")
+        CreaseConfig(**self.crease).validate()
         return self
 
     @property
@@ -162,7 +194,9 @@ class LinesConfig:
         need = []
         if self.edges in ("sobel", "canny"):
             need += ["depth", "opacity"]
-        if self.creases != "none":
+        if self.creases == "volume":
+            need += ["depth", "opacity"]
+        elif self.creases != "none":
             need += ["depth", "normal", "opacity"]
         return tuple(dict.fromkeys(need))
 
@@ -197,7 +231,8 @@ def draw_lines(image, style: str, camera, aovs: dict | None, field, config: Line
     if config.active:
         out = lines_for_view(field, camera, config.edges, config.creases, config.line_weight,
                              config.line_style, aovs=aovs,
-                             scan_config=ScanConfig(**config.scan) if config.scan else None)
+                             scan_config=ScanConfig(**config.scan) if config.scan else None,
+                             crease_config=CreaseConfig(**config.crease) if config.crease else None)
         sil, cr = out["silhouette"], out["crease"]
     else:
         sil = cr = None

@@ -23,7 +23,11 @@ the last slice are finalised.
 
 Units
 -----
-``σ_min`` is a density (per world unit of length, like ``Field.sigma``).  ``A_min`` is an
+``σ_min`` is a density (per world unit of length, like ``Field.sigma``); left at its default it
+is :data:`SIGMA_MIN_REF` in the reference units of :mod:`npr_mi.field.units` (per unit length of
+the field's box rescaled to a largest side of 2.12), i.e. ``SIGMA_MIN_REF · 2.12 / side`` in world
+units, so the σ scan of a scene scaled by ``s`` finds the same silhouettes (``sigma_eps``
+likewise).  ``A_min`` is an
 accumulated opacity, dimensionless and independent of the step.  ``α_min`` compares a slice
 opacity with ``A``: to keep its meaning when ``step`` changes, ``α`` in the continuation test
 is the opacity of a slab of thickness ``alpha_length`` (world units) at the local density,
@@ -68,9 +72,11 @@ class ScanConfig:
     ----------
     mode : {"opacity", "sigma"}
         Occupancy test: accumulated opacity (Eq. 7–10) or density threshold (Eq. 6).
-    sigma_min : float
-        Density threshold of the σ scan (per world unit).  Default 10: the best of
-        {2, 4, 6, 8, 10} on mesh-voxelised fields (σ = 50 inside); scale it with a field's density.
+    sigma_min : float or None
+        Density threshold of the σ scan (per world unit).  None (default):
+        :data:`SIGMA_MIN_REF` (10, the best of {2, 4, 6, 8, 10} on mesh-voxelised fields of
+        [-1, 1]³ objects, σ = 50 inside) in reference units, i.e. ``10 · k`` with
+        ``k = density_scale(field box)`` (:func:`resolve_config`).
     A_min : float
         Accumulated-opacity threshold of the first occupied slice, in [0, 1].
     alpha_min : float
@@ -82,28 +88,29 @@ class ScanConfig:
     alpha_length : float, "step" or None
         Slab thickness of ``α`` in the continuation test (world units); None: one voxel;
         "step": the slice spacing (the literal per-slice form).
-    sigma_eps : float
-        Densities at or below this are treated as empty when bounding the march of the
-        opacity scan.
+    sigma_eps : float or None
+        Densities (per world unit) at or below this are treated as empty when bounding the
+        march of the opacity scan.  None (default): :data:`SIGMA_EPS_REF` (1e-4) in reference
+        units, ``1e-4 · k``.
     skip_empty : bool
         Skip work (see the module notes).  False marches every ray across the whole field box
         at the fixed step, to the end (the baseline of the benchmarks; same silhouettes).
     """
 
     mode: str = "opacity"
-    sigma_min: float = 10.0
+    sigma_min: float | None = None
     A_min: float = 0.6
     alpha_min: float = 0.1
     step: float | None = None
     n_slices: int | None = None
     alpha_length: float | str | None = None
-    sigma_eps: float = 1e-4
+    sigma_eps: float | None = None
     skip_empty: bool = True
 
     def validate(self) -> "ScanConfig":
         if self.mode not in ("opacity", "sigma"):
             raise ValueError(f"mode: expected 'opacity' or 'sigma', got {self.mode!r}")
-        if not np.isfinite(self.sigma_min) or self.sigma_min < 0:
+        if self.sigma_min is not None and not (np.isfinite(self.sigma_min) and self.sigma_min >= 0):
             raise ValueError(f"sigma_min: must be a finite value >= 0, got {self.sigma_min}")
         if not (0.0 <= self.A_min <= 1.0):
             raise ValueError(f"A_min: must lie in [0, 1], got {self.A_min}")
@@ -118,12 +125,34 @@ class ScanConfig:
         al = self.alpha_length
         if al is not None and al != "step" and not (isinstance(al, (int, float)) and np.isfinite(al) and al > 0):
             raise ValueError(f"alpha_length: must be > 0, 'step' or None, got {al!r}")
-        if not (self.sigma_eps >= 0):
+        if self.sigma_eps is not None and not (np.isfinite(self.sigma_eps) and self.sigma_eps >= 0):
             raise ValueError(f"sigma_eps: must be >= 0, got {self.sigma_eps}")
         return self
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+#: Default σ-scan threshold, in reference units (:mod:`npr_mi.field.units`).
+SIGMA_MIN_REF = 10.0
+#: Default emptiness level of the opacity scan's bounds, in reference units.
+SIGMA_EPS_REF = 1e-4
+
+
+def resolve_config(cfg: ScanConfig, field) -> ScanConfig:
+    """``cfg`` with its density defaults (None) turned into world densities of ``field``'s box.
+
+    ``sigma_min`` → ``SIGMA_MIN_REF · k`` and ``sigma_eps`` → ``SIGMA_EPS_REF · k`` with
+    ``k = density_scale(field.bbox_min, field.bbox_max)``; values given explicitly are kept
+    (they are world densities).
+    """
+    from dataclasses import replace
+
+    from npr_mi.field.units import density_scale
+
+    k = density_scale(field.bbox_min, field.bbox_max)
+    return replace(cfg, sigma_min=SIGMA_MIN_REF * k if cfg.sigma_min is None else float(cfg.sigma_min),
+                   sigma_eps=SIGMA_EPS_REF * k if cfg.sigma_eps is None else float(cfg.sigma_eps))
 
 
 @dataclass
@@ -342,7 +371,8 @@ def scan(field, camera_or_sensor, mode: str | None = None, sigma_min: float | No
     mode : {"opacity", "sigma"}
         Accumulated-opacity slicing (Eq. 7–10) or density slicing (Eq. 6).
     sigma_min : float
-        Density threshold of ``mode="sigma"`` (per world unit).
+        Density threshold of ``mode="sigma"`` (per world unit; default
+        :data:`SIGMA_MIN_REF` in reference units of the field's box, see :func:`resolve_config`).
     A_min : float
         Accumulated opacity at which a ray first counts as occupied, in [0, 1].
     alpha_min : float
@@ -354,7 +384,8 @@ def scan(field, camera_or_sensor, mode: str | None = None, sigma_min: float | No
     alpha_length : float, "step" or None
         Slab thickness of ``α`` in the continuation test (see module notes); default one voxel.
     sigma_eps : float
-        Densities at or below this bound no work in the opacity scan.
+        Densities (per world unit) at or below this bound no work in the opacity scan
+        (default :data:`SIGMA_EPS_REF` in reference units of the field's box).
     skip_empty : bool
         False: the fixed full-box sweep (a baseline; same result, more lookups).
     config : ScanConfig, optional
@@ -371,8 +402,7 @@ def scan(field, camera_or_sensor, mode: str | None = None, sigma_min: float | No
                      n_slices=n_slices, alpha_length=alpha_length, sigma_eps=num(sigma_eps),
                      skip_empty=None if skip_empty is None else bool(skip_empty))
         config = ScanConfig(**{k: v for k, v in given.items() if v is not None})
-    cfg = config
-    cfg.validate()
+    cfg = resolve_config(config.validate(), field)
     o, d, h, w = _view_rays(camera_or_sensor)
     n = h * w
     vox = float(np.min(field.voxel_size))

@@ -56,6 +56,12 @@ def auto_level(sigma: np.ndarray, voxel_size=None, fitted: bool = False) -> floa
     the same volume as the region ``σ > σ̂ / 2`` (a global size, used because
     λ depends on it only as ``R^-½``).  Marching cubes at ``λ_sil`` then puts
     the mesh where the fitted field's silhouettes put the surface.
+
+    *Scale.*  No box size is assumed: both levels are world densities that
+    follow the field — a scene scaled by ``s`` (σ scaled by ``1/s``, see
+    :mod:`npr_mi.field.units`) has ``σ̂`` and ``λ_sil ∝ (R h)^-½`` both scaled
+    by ``1/s``, so the same voxels lie above the level and the mesh is the
+    same mesh scaled by ``s``.
     """
     s = np.nan_to_num(np.asarray(sigma, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
     s = np.clip(s, 0.0, None)
@@ -128,7 +134,9 @@ def _albedo_at(field: Field, pts: np.ndarray) -> np.ndarray:
 
     if field.albedo is None or len(pts) == 0:
         return np.full((len(pts), 3), 0.8, np.float32)
-    p = mi.Point3f(*[mi.Float(np.ascontiguousarray(pts[:, i], dtype=np.float32)) for i in range(3)])
+    from ..jit import upload
+
+    p = upload(pts, mi.Point3f)
     c = field.eval_albedo(p)
     dr.eval(c)
     return np.stack([np.asarray(c[i]) for i in range(3)], axis=-1).astype(np.float32)

@@ -11,9 +11,12 @@ variables, so the grids it optimises are read by the very queries every
 renderer, the scan and export use.  The one σ rule: :func:`sanitize_sigma`
 (numpy) and :func:`clamp_sigma` (Dr.Jit) clamp to ``[0, SIGMA_MAX]``.
 
-Robustness: σ is read texel by texel as ``min(fmax(σ, 0), SIGMA_MAX)`` before
-interpolation, so NaN, negative and ±inf texels give finite densities and
-finite gradients (a NaN texel reads as 0, +inf as :data:`SIGMA_MAX`).
+Robustness: every σ texel is sanitised where it enters the field — a numpy
+grid by :func:`sanitize_sigma` when its texture is built, a bound tensor by
+:func:`clamp_sigma` in :meth:`Field.bind` — so lookups interpolate texels in
+``[0, SIGMA_MAX]`` only: NaN, negative and ±inf texels give finite densities and
+finite gradients (a NaN texel reads as 0, +inf as :data:`SIGMA_MAX`), and the
+interpolation itself is the texture's plain trilinear lookup.
 
 Lookup accounting: every σ/albedo/roughness/normal lookup traced into a
 kernel increments ``Field.lookups[name]`` (a ``collections.Counter``).  A
@@ -220,12 +223,16 @@ class Field:
         return self.occupancy
 
     # --- Dr.Jit lookups ---------------------------------------------------
-    def bind(self, name: str, tensor) -> None:
+    def bind(self, name: str, tensor, sanitized: bool = False) -> None:
         """Read grid ``name`` from a Dr.Jit tensor ``(Z, Y, X, C)`` instead of the numpy array.
 
         The tensor may have gradients enabled (lookups are differentiable with
-        respect to it); the numpy grid is left unchanged.  ``bind(name, None)``
-        removes the binding.
+        respect to it); the numpy grid is left unchanged.  A σ tensor is read
+        through :func:`clamp_sigma` (the field's one σ rule, applied once per bind
+        rather than per lookup) unless ``sanitized`` says its values went through
+        :func:`clamp_sigma` already (the fit projects its σ with it after every
+        step, so it binds without adding a node to the AD graph).
+        ``bind(name, None)`` removes the binding.
         """
         if name not in GRIDS:
             raise ValueError(f"name: unknown grid {name!r} (expected one of {', '.join(GRIDS)})")
@@ -238,6 +245,8 @@ class Field:
         ch = GRIDS[name] or 1
         if len(shape) != 4 or shape[-1] != ch:
             raise ValueError(f"{name}: expected a (Z, Y, X, {ch}) tensor, got shape {shape}")
+        if name == "sigma" and not sanitized:
+            tensor = clamp_sigma(tensor)
         self._bound[key] = mi.Texture3f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
                                         wrap_mode=dr.WrapMode.Clamp)
 
@@ -287,11 +296,17 @@ class Field:
         return dr.all((u >= 0) & (u <= 1))
 
     def _sigma_fetch(self, u: mi.Point3f, active, with_grad: bool):
-        """Trilinear σ (and its gradient in texture coordinates) from sanitised texels."""
+        """Trilinear σ (and, with ``with_grad``, its gradient in texture coordinates).
+
+        The texels are sanitised already (see :meth:`texture` and :meth:`bind`), so the
+        value is the texture's own trilinear lookup; the gradient comes from the eight
+        texels of the same cell.
+        """
         tex = self.texture("sigma")
+        if not with_grad:
+            return tex.eval(u, active=active)[0], None
         zr, yr, xr = (int(s) for s in tex.shape[:3])
-        texels = tex.eval_fetch(u, active=active)
-        c = [clamp_sigma(t[0]) for t in texels]  # order: bit0 x, bit1 y, bit2 z
+        c = [t[0] for t in tex.eval_fetch(u, active=active)]  # order: bit0 x, bit1 y, bit2 z
         pos = mi.Vector3f(u.x * xr, u.y * yr, u.z * zr) - 0.5
         f = pos - dr.floor(pos)
         fx, fy, fz = f.x, f.y, f.z
@@ -303,8 +318,6 @@ class Field:
         c0 = dr.lerp(c00, c10, fy)
         c1 = dr.lerp(c01, c11, fy)
         value = dr.lerp(c0, c1, fz)
-        if not with_grad:
-            return value, None
         gz = (c1 - c0) * zr
         gy = dr.lerp(c10 - c00, c11 - c01, fz) * yr
         gx0 = dr.lerp(c[1] - c[0], c[3] - c[2], fy)

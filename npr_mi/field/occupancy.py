@@ -8,8 +8,11 @@ conservative while the coarse grid stays tight around the density.  The grid's
 cells tile the field's box exactly: cell ``(c_z, c_y, c_x)`` covers
 ``bbox_min + (c + [0, 1)) * extent / shape``.
 
-With the default threshold ``0.01 / diagonal``, the optical depth a ray can
-lose by skipping cells is below 0.01 (opacity error < 1 %); the renderer only
+With the default threshold ``0.01 / diagonal`` (the box diagonal in world units,
+the longest chord of any ray), the optical depth a ray can lose by skipping
+cells is below 0.01 (opacity error < 1 %) at any scale of the scene: a box
+``s`` times larger has densities ``s`` times smaller and a threshold ``s`` times
+smaller, so the same voxels are occupied.  The renderer only
 skips samples that fall into unoccupied cells and keeps its sample lattice,
 so with and without skipping it reads σ at the same points.
 """
@@ -44,13 +47,14 @@ def build_occupancy(sigma: np.ndarray, factor: int = 4, threshold: float | None 
         Fine voxels per coarse cell along each axis (the coarse grid has
         ``ceil(n / factor)`` cells per axis).
     threshold : float, optional
-        σ above which a cell counts as occupied.  Defaults to
-        ``0.01 / diagonal`` (``diagonal`` defaults to √3·2, the [-1, 1]³ box).
+        σ (world density) above which a cell counts as occupied.  Defaults to
+        ``0.01 / diagonal``: at most 0.01 of optical depth along any chord of the box.
     dilate : int
         Fine voxels of dilation of the dense mask (>= 0; 1 keeps skipping
         conservative for trilinear lookups).
     diagonal : float, optional
-        Length of the box diagonal in world units, used by the default threshold.
+        Length of the box diagonal in world units; required by the default threshold
+        (no box size is assumed).
 
     Returns
     -------
@@ -64,7 +68,10 @@ def build_occupancy(sigma: np.ndarray, factor: int = 4, threshold: float | None 
     if s.ndim != 3:
         raise ValueError(f"sigma: expected a (Z, Y, X) grid, got shape {s.shape}")
     if threshold is None:
-        diag = float(diagonal) if diagonal is not None else 2.0 * np.sqrt(3.0)
+        if diagonal is None:
+            raise ValueError("diagonal: the default threshold (0.01 / diagonal) needs the box "
+                             "diagonal; give diagonal or threshold")
+        diag = float(diagonal)
         if not (np.isfinite(diag) and diag > 0):
             raise ValueError(f"diagonal: must be finite and > 0, got {diagonal}")
         threshold = 0.01 / diag

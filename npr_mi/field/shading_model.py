@@ -12,7 +12,7 @@ intensity / r², see :func:`normalize_lights`) shadowed by the transmittance ``V
 toward the light (a grid, refreshed from the current σ); constant ambient radiance
 ``L_a`` (casts no shadow, so no shadow grid); an optional SH environment ``E_sh`` for
 unknown lights; and a GGX specular lobe ``f_s`` with a fixed Fresnel ``F0`` (only when
-the scene is not diffuse-only).
+the scene is not diffuse-only; ``f_s max(n·l, 0)`` is bounded by :data:`SPEC_COS_MAX`).
 
 The fit optimises the field's grids through :meth:`Field.bind` (Dr.Jit tensors) and
 the light parameters held here; a fitted field carries this state in its ``meta``
@@ -33,6 +33,12 @@ from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
 from .grid import Field, ray_box
 from .normals import central_difference_normal
 from .sh import sh_count, sh_irradiance
+
+#: Upper bound of the specular lobe times the cosine, ``f_s(n, l, ω_o) max(n·l, 0)``: near
+#: roughness 0 and at grazing angles the GGX peak reaches ~1e6, so that a rare sample whose
+#: half vector meets the normal (a moving fitted sun, a voxel left at roughness 0) would
+#: send an unbounded colour to its ray.  The peak at roughness 0.2 (normal incidence) is ~2.
+SPEC_COS_MAX = 8.0
 
 #: Field grids a model's parameters may bind (everything else is a light parameter).
 GRID_PARAMS = ("sigma", "albedo", "roughness", "normal")
@@ -179,16 +185,17 @@ class ShadingModel:
     def bbox_max(self) -> np.ndarray:
         return self.field.bbox_max
 
-    def set_param(self, name: str, value) -> None:
+    def set_param(self, name: str, value, sanitized: bool = False) -> None:
         """Set parameter ``name``: a field grid (``mi.TensorXf`` ``(Z, Y, X, C)``, bound to the
-        field) or a light parameter (``mi.Float`` vector: ``env``, ``sun_dir``, ``sun_E``)."""
+        field, see :meth:`Field.bind` for ``sanitized``) or a light parameter (``mi.Float``
+        vector: ``env``, ``sun_dir``, ``sun_E``)."""
         self.params[name] = value
         if name in GRID_PARAMS:
-            self.field.bind(name, value)
+            self.field.bind(name, value, sanitized=sanitized)
 
-    def set_params(self, params: dict) -> None:
+    def set_params(self, params: dict, sanitized: bool = False) -> None:
         for k, v in params.items():
-            self.set_param(k, v)
+            self.set_param(k, v, sanitized=sanitized)
 
     def needed_params(self) -> tuple:
         """Names of the parameters this model reads."""
@@ -279,7 +286,7 @@ class ShadingModel:
             e = E * (cos * V)
             irr += e
             if self.specular:
-                spec += ggx_specular(n, l, wo, rough, self.f0) * e
+                spec += dr.minimum(ggx_specular(n, l, wo, rough, self.f0) * cos, SPEC_COS_MAX) * (E * V)
         if "ao" in self.shadow:
             amb = amb * self.shadow["ao"].eval(u_sh, active=active)[0]
         col = rho * (irr * (1.0 / math.pi) + amb) + spec

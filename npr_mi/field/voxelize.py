@@ -130,7 +130,9 @@ def _axis_crossings(scene, origins: np.ndarray, axis: int, t_max: float, max_hit
     n = origins.shape[0]
     d = np.zeros(3)
     d[axis] = 1.0
-    o = mi.Point3f(*[mi.Float(np.ascontiguousarray(origins[:, a], dtype=np.float32)) for a in range(3)])
+    from ..jit import upload
+
+    o = upload(origins, mi.Point3f)
     active = mi.Bool(True) | dr.zeros(mi.Bool, n)
     hits = []
     t_acc = dr.zeros(mi.Float, n)

@@ -34,7 +34,8 @@ class LossWeights:
     """L1 between the rendered opacity and the reference alpha mask (:func:`~npr_mi.fit.losses.alpha_l1`)."""
     tv_sigma: float = 1e-6
     """Total variation (mean squared forward differences) of the σ grid
-    (:func:`~npr_mi.fit.losses.total_variation`)."""
+    (:func:`~npr_mi.fit.losses.total_variation`), for σ in reference units (see
+    :attr:`FitConfig.sigma_init`): the fit divides it by ``k²`` for world densities."""
     tv_albedo: float = 1e-3
     """Total variation of the albedo grid."""
     normal: float = 1e-3
@@ -45,7 +46,21 @@ class LossWeights:
     normal_prior: float = 1.0
     """Refinement stage with a learned normal grid (``lr_normal > 0``): mean squared distance of
     the grid to the smoothed-σ normals it starts from (:func:`~npr_mi.fit.losses.normal_prior`)."""
+    env_negativity: float = 1.0
+    """Unknown lights: mean squared negative part of the SH environment's radiance over a sphere
+    of directions (:func:`~npr_mi.fit.losses.env_negativity`): the environment emits, never absorbs."""
+    env_directional: float = 0.02
+    """Unknown lights: energy of the SH environment's non-constant bands relative to its constant
+    band (:func:`~npr_mi.fit.losses.env_directional`), so that directional light goes to the sun,
+    whose shadows are modelled, instead of into an unshadowed environment."""
+    light_white: float = 0.2
+    """Unknown lights: squared relative deviation from grey of the environment's and of the sun's
+    RGB (:func:`~npr_mi.fit.losses.light_white_balance`); resolves the albedo–light colour ambiguity
+    in favour of white lights and coloured albedo."""
 
+
+#: Values of :attr:`FitConfig.light_init`.
+LIGHT_INITS = ("data", "fixed")
 
 _FROZEN_NAMES = {"sigma", "albedo", "roughness", "env", "sun", "normal"}
 
@@ -63,7 +78,8 @@ class FitConfig:
     batch_rays: int = 8192
     """Rays per optimiser step, drawn at random over all training pixels that hit the box."""
     lr_sigma: float = 4.0
-    """Adam learning rate of σ in the first stage."""
+    """Adam learning rate of σ in the first stage, in reference units (see ``sigma_init``;
+    the fit multiplies it by ``k``)."""
     lr_albedo: float = 0.02
     """Adam learning rate of the albedo grid in the first stage."""
     lr_roughness: float = 0.02
@@ -75,7 +91,11 @@ class FitConfig:
     step_scale: float = 0.75
     """Longest ray-marching segment, in voxels of the current stage."""
     sigma_init: float = 40.0
-    """Density given to the visual hull at initialisation (per world unit)."""
+    """Density given to the visual hull at initialisation, in reference units: per unit length
+    of the world rescaled so that the field box's largest side is 2.12 (:mod:`npr_mi.field.units`).
+    The fit uses ``k × sigma_init`` with ``k = 2.12 / side``, i.e. the same optical depth per
+    voxel whatever the scene's scale.  The same holds for every density setting of the fit
+    (``lr_sigma``, ``normal_sigma_sat``, ``weights.tv_sigma``)."""
     hull_threshold: float = 0.5
     """A voxel belongs to the visual hull if its projection has alpha above this in every view."""
     hull_carve: bool = True
@@ -85,8 +105,8 @@ class FitConfig:
     smoothed by a Gaussian of this many voxels of a 64³ grid (scaled with the final resolution:
     1.5 voxels at 128³); 0: no normal grid (renderers then use σ's cubic gradient)."""
     normal_sigma_sat: float = 20.0
-    """Density (per world unit) at which a voxel counts as fully occupied when the normal grid is
-    derived from σ (see :func:`npr_mi.field.normals.smoothed_normals`)."""
+    """Density (reference units, see ``sigma_init``) at which a voxel counts as fully occupied when
+    the normal grid is derived from σ (see :func:`npr_mi.field.normals.smoothed_normals`)."""
     refine_iterations: int = 60
     """After the last grid stage, this many steps of a shading-refinement stage: σ frozen, the
     samples shaded with the field's normal grid (the smoothed occupancy's, see ``normal_grid_blur``)
@@ -112,6 +132,11 @@ class FitConfig:
     """Degree of the spherical-harmonic environment fitted when lights are unknown."""
     fit_sun: bool = True
     """With unknown lights, also fit one directional light."""
+    light_init: str = "data"
+    """Stage-0 lights of an unknown-light fit: ``data`` estimates the sun direction and the
+    irradiances from the training pixels (a least-squares degree-1 irradiance fit on the visual
+    hull's normals, see :func:`npr_mi.fit.params.estimate_lights`); ``fixed`` starts from a sun
+    overhead and a grey environment."""
     weights: LossWeights = dc_field(default_factory=LossWeights)
     """Loss weights (:class:`LossWeights`)."""
     tv_every: int = 4
@@ -163,6 +188,8 @@ class FitConfig:
                 raise ValueError(f"{k}: must be >= 0, got {getattr(self, k)}")
         if len(self.background) != 3:
             raise ValueError(f"background: expected 3 values, got {self.background}")
+        if self.light_init not in LIGHT_INITS:
+            raise ValueError(f"light_init: expected one of {', '.join(LIGHT_INITS)}, got {self.light_init!r}")
         if self.sh_degree not in (0, 1, 2):
             raise ValueError(f"sh_degree: must be 0, 1 or 2, got {self.sh_degree}")
         bad = set(self.frozen) - _FROZEN_NAMES
@@ -246,7 +273,7 @@ _FIELD_TYPES = {
     "hull_carve": bool, "normal_grid_blur": float, "normal_sigma_sat": float,
     "refine_iterations": int, "lr_normal": float, "specular": bool, "fixed_f0": float,
     "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool, "background": "floats",
-    "sh_degree": int, "fit_sun": bool, "weights": dict, "tv_every": int, "frozen": "strs",
+    "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "frozen": "strs",
 }
 
 
@@ -279,6 +306,7 @@ PRESET_TABLE = {
     "background":           ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0)),
     "sh_degree":            (2,             2,                 2),
     "fit_sun":              (True,          True,              True),
+    "light_init":           ("data",        "data",            "data"),
     "tv_every":             (1,             4,                 4),
     "frozen":               ((),            (),                ()),
     "weights.photometric":  (1.0,           1.0,               1.0),
@@ -288,6 +316,9 @@ PRESET_TABLE = {
     "weights.normal":       (1e-3,          1e-3,              1e-3),
     "weights.entropy":      (1e-3,          1e-3,              1e-3),
     "weights.normal_prior": (1.0,           1.0,               1.0),
+    "weights.env_negativity": (1.0,         1.0,               1.0),
+    "weights.env_directional": (0.02,       0.02,              0.02),
+    "weights.light_white":  (0.2,           0.2,               0.2),
 }
 
 _PURPOSE = {

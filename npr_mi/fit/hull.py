@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from ..field.units import REFERENCE_SIDE, density_scale  # noqa: F401  (the fit's density units)
+
 
 def _centers(bbox_min, bbox_max, res: int) -> np.ndarray:
     lo = np.asarray(bbox_min, np.float64)
@@ -96,7 +98,12 @@ def visual_hull(cameras, masks, bbox_min, bbox_max, res: int, threshold: float =
 
 
 def hull_density(hull: np.ndarray, sigma_init: float, blur: float = 0.5) -> np.ndarray:
-    """Initial σ: ``sigma_init`` times the (slightly blurred) hull fraction."""
+    """Initial σ: ``sigma_init`` times the (slightly blurred, by ``blur`` voxels) hull fraction.
+
+    ``sigma_init`` is a world density; the fit passes its reference-unit ``sigma_init``
+    times :func:`density_scale` of the box, so the initial opacity per voxel does not
+    depend on the scene's scale (:mod:`npr_mi.field.units`).
+    """
     if sigma_init <= 0:
         raise ValueError(f"sigma_init: must be > 0, got {sigma_init}")
     h = ndimage.gaussian_filter(np.asarray(hull, np.float32), blur) if blur > 0 else hull
@@ -136,33 +143,15 @@ def hull_mask(hull: np.ndarray, res: int, dilate: int = 1) -> np.ndarray:
     return m
 
 
-#: Side of the field box the density settings of :class:`~npr_mi.fit.config.FitConfig` are
-#: stated for: an object normalised to [-1, 1]³ in a cube padded by 6 %.
-REFERENCE_SIDE = 2.12
-
-
-def density_scale(bbox_min, bbox_max) -> float:
-    """Factor that turns the fit's density settings (per world unit of a field box of side
-    :data:`REFERENCE_SIDE`) into densities of a box of another size: ``REFERENCE_SIDE /
-    side`` (its largest side), exactly 1 within 1e-6.
-
-    A density σ of a box ``k`` times smaller must be ``k`` times larger for the same
-    opacity across the same voxels: densities, their learning rate and saturation scale
-    with ``k``, their total variation (squared differences) with ``k²``.
-    """
-    lo = np.asarray(bbox_min, np.float64).reshape(3)
-    hi = np.asarray(bbox_max, np.float64).reshape(3)
-    side = float(np.max(hi - lo))
-    if not (np.isfinite(side) and side > 0):
-        raise ValueError(f"bbox: expected a box with max > min, got {lo.tolist()} .. {hi.tolist()}")
-    k = REFERENCE_SIDE / side
-    return 1.0 if abs(k - 1.0) < 1e-6 else k
-
-
 def scale_density_params(cfg, k: float):
-    """``cfg`` (a FitConfig) with its density settings scaled for a box :func:`density_scale` ``k``:
-    ``sigma_init``, ``lr_sigma``, ``normal_sigma_sat`` times ``k``, ``weights.tv_sigma`` divided
-    by ``k²`` (the same regularisation of the same opacities)."""
+    """``cfg`` (a FitConfig, densities in reference units) in world units of a box of
+    :func:`density_scale` ``k``.
+
+    ``sigma_init``, ``lr_sigma`` and ``normal_sigma_sat`` are multiplied by ``k``,
+    ``weights.tv_sigma`` divided by ``k²`` (the same regularisation of the same
+    opacities); everything else is unchanged.  ``k == 1`` returns ``cfg`` itself.
+    See :mod:`npr_mi.field.units` for the units.
+    """
     import dataclasses
 
     if not (np.isfinite(k) and k > 0):
@@ -172,3 +161,9 @@ def scale_density_params(cfg, k: float):
     return cfg.replace(sigma_init=cfg.sigma_init * k, lr_sigma=cfg.lr_sigma * k,
                        normal_sigma_sat=cfg.normal_sigma_sat * k,
                        weights=dataclasses.replace(cfg.weights, tv_sigma=cfg.weights.tv_sigma / (k * k)))
+
+
+def world_config(cfg, bbox_min, bbox_max):
+    """``cfg`` (a FitConfig in reference units) with its density settings in world units of the box
+    ``[bbox_min, bbox_max]``: :func:`scale_density_params` by :func:`density_scale` of the box."""
+    return scale_density_params(cfg, density_scale(bbox_min, bbox_max))

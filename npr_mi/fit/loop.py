@@ -39,13 +39,13 @@ import numpy as np
 from ..field.grid import Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.shading_model import ShadingModel
-from ..jit import aligned
+from ..jit import upload as upload_array
 from ..utils import note, progress
 from . import losses
 from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
 from .config import FitConfig, preset as make_preset
 from .data import FitData, Rays, fit_data
-from .hull import hull_mask, visual_hull
+from .hull import density_scale, hull_mask, visual_hull, world_config
 from .params import initial_params, result_field, stage_field, upload, upsample
 
 
@@ -99,6 +99,10 @@ class Stage:
     cfg: FitConfig
     rays: Rays
     seed: int
+    density_scale: float = 1.0
+    """``k`` of the data's box (:func:`~npr_mi.fit.hull.density_scale`): σ's gradient reaches
+    Adam times ``k`` (the gradient of σ in reference units), so that Adam's ε acts alike at
+    every scale."""
 
     @property
     def fits_sigma(self) -> bool:
@@ -116,7 +120,17 @@ _LR = {"sigma": "lr_sigma", "albedo": "lr_albedo", "roughness": "lr_roughness", 
 
 def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: ShadingModel,
                 integrator, rays: Rays, hull, seed: int) -> tuple[Stage, dict]:
-    """Grids at the stage's resolution, a fresh Adam, bound parameters, carve mask, shadows."""
+    """Grids at the stage's resolution, a fresh Adam, bound parameters, carve mask, shadows.
+
+    ``cfg`` states densities in reference units (:mod:`npr_mi.field.units`); the stage
+    (and its :attr:`Stage.cfg`, read by :func:`step`) uses them in world units of the
+    data's box (:func:`~npr_mi.fit.hull.world_config`): σ's learning rate and saturation
+    times ``k``, its TV weight over ``k²``, and σ's gradient handed to Adam times ``k``
+    (:attr:`Stage.density_scale`) — together exactly Adam on σ in reference units, so a
+    scene scaled by ``s`` takes the same steps.
+    """
+    k_density = density_scale(data.bbox_min, data.bbox_max)
+    cfg = world_config(cfg, data.bbox_min, data.bbox_max)
     n_grid = len(cfg.resolutions)
     refine = index == n_grid
     R = cfg.resolutions[min(index, n_grid - 1)]
@@ -135,22 +149,24 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     fixed = {}
     for k, v in params.items():
         group = "sun" if k.startswith("sun") else k
+        t = clamp_sigma(upload(v)) if k == "sigma" else upload(v)
         if group in frozen or (refine and k == "sigma") or (k == "normal" and cfg.lr_normal <= 0):
-            fixed[k] = upload(v)
+            fixed[k] = t
         else:
-            opt[k] = upload(v)
+            opt[k] = t
             opt.set_learning_rate({k: getattr(cfg, _LR[k]) * decay})
-    model.set_params({**fixed, **{k: opt[k] for k in opt.keys()}})
+    # σ went through the field's sanitiser above and after every step (projection)
+    model.set_params({**fixed, **{k: opt[k] for k in opt.keys()}}, sanitized=True)
     carve = None
     if hull is not None and "sigma" in opt.keys():
-        carve = mi.TensorXf(aligned(hull_mask(hull, R, dilate=2).astype(np.float32)[..., None]))
+        carve = upload_array(hull_mask(hull, R, dilate=2)[..., None], mi.TensorXf)
     model.refresh_shadows(cfg.light_grid_res)
     normal_ref = None
     if "normal" in opt.keys() and cfg.weights.normal_prior > 0:
-        normal_ref = mi.TensorXf(aligned(normal0))
+        normal_ref = upload_array(normal0, mi.TensorXf)
     n_it = cfg.refine_iterations if refine else cfg.iterations[index]
     return Stage(index, R, refine, n_it, model, integrator, opt, fixed, carve, normal_ref, cfg,
-                 rays, seed), params
+                 rays, seed, k_density), params
 
 
 def step(st: Stage, it: int) -> tuple[float, float]:
@@ -167,7 +183,7 @@ def step(st: Stage, it: int) -> tuple[float, float]:
     B = int(cfg.batch_rays)
     idx, jit = st.rays.draw(st.seed, st.index, it, B)
     o, d, target, alpha = st.rays.batch(idx)
-    jitter = mi.Float(aligned(jit))
+    jitter = upload_array(jit)
     if st.fits_sigma and it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
         model.refresh_shadows(cfg.light_grid_res)
     # primal march, then the loss on the ray values and its adjoints δL, δA
@@ -195,6 +211,14 @@ def step(st: Stage, it: int) -> tuple[float, float]:
             reg.append((cfg.tv_every * w.tv_albedo) * losses.total_variation(opt["albedo"]))
     if st.normal_ref is not None:
         reg.append(w.normal_prior * losses.normal_prior(opt["normal"], st.normal_ref))
+    if "env" in opt:  # unknown lights: the environment emits, directional light goes to the sun, grey
+        if w.env_negativity > 0:
+            reg.append(w.env_negativity * losses.env_negativity(opt["env"], model.sh_degree))
+        if w.env_directional > 0 and model.fit_sun and model.sh_degree > 0:
+            reg.append(w.env_directional * losses.env_directional(opt["env"], model.sh_degree))
+        if w.light_white > 0:
+            sun_E = opt["sun_E"] if "sun_E" in opt else st.fixed.get("sun_E")
+            reg.append(w.light_white * losses.light_white_balance(opt["env"], sun_E))
     if reg:
         total = reg[0]
         for r in reg[1:]:
@@ -202,6 +226,8 @@ def step(st: Stage, it: int) -> tuple[float, float]:
         dr.backward(total)
     for k in opt.keys():
         g = dr.grad(opt[k])
+        if k == "sigma" and st.density_scale != 1.0:  # d/dσ_ref = k · d/dσ_world
+            g = g * st.density_scale
         dr.set_grad(opt[k], dr.select(dr.isfinite(g), g, 0.0))
     opt.step()
     # projection onto the parameter ranges (σ: the field's sanitiser, then the hull carve)
@@ -213,7 +239,12 @@ def step(st: Stage, it: int) -> tuple[float, float]:
             opt[k] = dr.clip(opt[k], 0.0, 1.0)
     if "normal" in opt:
         opt["normal"] = dr.clip(opt["normal"], -1.0, 1.0)
-    model.set_params({k: opt[k] for k in opt.keys()})
+    if "sun_E" in opt:  # an irradiance; a unit sun direction (Adam's steps stay angular)
+        opt["sun_E"] = dr.fmax(opt["sun_E"], 0.0)
+    if "sun_dir" in opt:
+        v = opt["sun_dir"]
+        opt["sun_dir"] = v * dr.rsqrt(dr.fmax(dr.sum(v * v), 1e-12))
+    model.set_params({k: opt[k] for k in opt.keys()}, sanitized=True)
     return float(loss[0]), float(mse[0])
 
 

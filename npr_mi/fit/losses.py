@@ -14,6 +14,21 @@ per grid:
   forward difference of a ``(Z, Y, X, C)`` tensor;
 * :func:`normal_prior` — the mean squared distance of a normal grid to a fixed one;
 
+per unknown-light parameter vector (``env``: SH radiance coefficients, 3 per
+basis function; ``sun_E``: the sun's RGB irradiance):
+
+* :func:`env_negativity` — ``mean_ω Σ_c min(L_c(ω), 0)²`` over a fixed Fibonacci
+  sphere of directions: the SH radiance must not go negative anywhere;
+* :func:`env_directional` — ``Σ_{k≥1} |c_k|² / sg(|c_0|² + ε)`` (coefficients divided
+  by their largest magnitude first, so that no square overflows): the energy of the
+  environment's non-constant bands relative to its (gradient-stopped) constant
+  band, so that directional light is explained by the sun, whose shadows the
+  model casts, rather than by an unshadowed environment;
+* :func:`light_white_balance` — ``Σ_c (t_c − t̄)² / (t̄² + ε)`` (``t`` divided by its
+  largest magnitude first, ``t̄`` the channel mean) for the environment's constant band
+  ``t = c_0`` plus the same for the sun's irradiance ``t = E_sun``: grey lights, so that
+  the colour goes to the albedo;
+
 and per sample of the march (back-propagated inside the fitting integrator, so it
 is a function of one sample):
 
@@ -26,11 +41,104 @@ Each returns a Dr.Jit value that ``dr.backward`` differentiates; the loop
 """
 from __future__ import annotations
 
+import math
+
 import drjit as dr
 import mitsuba as mi
+import numpy as np
+
+from ..field.sh import sh_basis, sh_count
 
 #: Opacity clip of :func:`opacity_entropy` (keeps ``log`` and its derivative finite).
 ENTROPY_EPS = 1e-4
+#: Directions :func:`env_negativity` checks (a Fibonacci sphere).
+ENV_DIRECTIONS = 64
+#: Regulariser of the light-term denominators (keeps them finite for an all-zero light).
+LIGHT_EPS = 1e-6
+_Y00 = 0.28209479177387814  # the constant SH basis function
+
+
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """``n`` near-uniform unit vectors (n, 3) on the sphere (a Fibonacci lattice)."""
+    i = np.arange(int(n)) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    ph = math.pi * (1.0 + math.sqrt(5.0)) * i
+    return np.stack([r * np.cos(ph), r * np.sin(ph), z], -1)
+
+
+def _env_coeff(env: mi.Float, k: int, c: int) -> mi.Float:
+    return dr.gather(mi.Float, env, mi.UInt32(3 * k + c))
+
+
+def _check_env(env, degree: int) -> int:
+    K = sh_count(degree)
+    if dr.width(env) != 3 * K:
+        raise ValueError(f"env: expected {3 * K} values (3 per SH coefficient of degree {degree}), "
+                         f"got {dr.width(env)}")
+    return K
+
+
+def _inv_scale(v: mi.Float) -> mi.Float:
+    """``1 / max|v|`` (gradient-stopped; 1 for an all-zero vector)."""
+    m = dr.max(dr.abs(dr.detach(v)))
+    return dr.select(m > 1e-30, dr.rcp(dr.fmax(m, 1e-30)), 1.0)
+
+
+def env_negativity(env: mi.Float, degree: int, n_dirs: int = ENV_DIRECTIONS) -> mi.Float:
+    """Mean over ``n_dirs`` directions of ``Σ_c min(L_c(ω), 0)²``, ``L`` the SH radiance (one value)."""
+    K = _check_env(env, degree)
+    basis = sh_basis(fibonacci_sphere(n_dirs), degree)  # K arrays (n_dirs,)
+    total = mi.Float(0.0)
+    for c in range(3):
+        L = mi.Float(0.0)
+        for k in range(K):
+            L = L + _env_coeff(env, k, c) * mi.Float(basis[k].astype(np.float32))
+        total = total + dr.mean(dr.square(dr.minimum(L, 0.0)))
+    return total
+
+
+def env_directional(env: mi.Float, degree: int) -> mi.Float:
+    """Energy of the SH bands above 0 over the (gradient-stopped) energy of band 0 (one value)."""
+    K = _check_env(env, degree)
+    u = env * _inv_scale(env)  # the ratio is scale-free: O(1) values, no overflow of the squares
+    dc = mi.Float(0.0)
+    for c in range(3):
+        dc = dc + dr.square(_env_coeff(u, 0, c))
+    hi = mi.Float(0.0)
+    for k in range(1, K):
+        for c in range(3):
+            hi = hi + dr.square(_env_coeff(u, k, c))
+    return hi / (dr.detach(dc) + LIGHT_EPS)
+
+
+def _chroma(t: list) -> mi.Float:
+    """``Σ_c (t_c − t̄)² / (t̄² + ε)`` of three values, after dividing them by their (gradient-
+    stopped) largest magnitude: a scale-free ratio of O(1) values, so no square overflows."""
+    inv = dr.detach(dr.rcp(dr.fmax(dr.fmax(dr.abs(t[0]), dr.abs(t[1])), dr.fmax(dr.abs(t[2]), 1e-30))))
+    t = [tc * inv for tc in t]
+    mean = (t[0] + t[1] + t[2]) / 3.0
+    dev = dr.square(t[0] - mean) + dr.square(t[1] - mean) + dr.square(t[2] - mean)
+    return dev / (dr.square(mean) + LIGHT_EPS)
+
+
+def light_white_balance(env: mi.Float, sun_E: mi.Float | None = None) -> mi.Float:
+    """Squared relative deviation from grey of each light's RGB, summed (one value).
+
+    The environment's constant band ``env_{0,c}`` and the sun's irradiance ``sun_E_c`` each
+    contribute ``Σ_c (t_c − t̄)² / (t̄² + ε)`` (``t̄`` the mean of the three channels, ``t``
+    divided by its largest magnitude first).  Each light on its own, not their sum: a warm
+    environment and a cool sun would add up to grey, yet light the shadows and the lit side
+    of a surface in different colours.
+    """
+    if dr.width(env) < 3 or dr.width(env) % 3:
+        raise ValueError(f"env: expected 3 values per SH coefficient, got {dr.width(env)}")
+    if sun_E is not None and dr.width(sun_E) != 3:
+        raise ValueError(f"sun_E: expected 3 values, got {dr.width(sun_E)}")
+    total = _chroma([_env_coeff(env, 0, c) for c in range(3)])
+    if sun_E is not None:
+        total = total + _chroma([dr.gather(mi.Float, sun_E, mi.UInt32(c)) for c in range(3)])
+    return total
 
 
 def photometric_l1(L: mi.Color3f, target: mi.Color3f) -> mi.Float:

@@ -18,24 +18,115 @@ from ..field.sh import constant_radiance_coeffs
 from ..jit import upload as _upload
 from .config import FitConfig
 from .data import FitData, jsonable
-from .hull import hull_density, visual_hull
+from .hull import density_scale, hull_density, visual_hull
 
 
 def initial_params(data: FitData, cfg: FitConfig, specular: bool, unknown_lights: bool) -> dict:
-    """Numpy parameters of stage 0: σ of the visual hull, albedo (and roughness) 0.5, lights."""
+    """Numpy parameters of stage 0: σ of the visual hull, albedo (and roughness) 0.5, lights.
+
+    σ is a world density: ``cfg.sigma_init`` (reference units, see :mod:`npr_mi.field.units`)
+    times :func:`~npr_mi.fit.hull.density_scale` of the data's box, so that a scene scaled by
+    ``s`` starts from the same opacity per voxel (σ / s).
+    """
     R = cfg.resolutions[0]
     hull = visual_hull(data.cameras, data.images[..., 3], data.bbox_min, data.bbox_max, R,
                        cfg.hull_threshold)
-    p = {"sigma": hull_density(hull, cfg.sigma_init)[..., None],
+    sigma0 = cfg.sigma_init * density_scale(data.bbox_min, data.bbox_max)
+    p = {"sigma": hull_density(hull, sigma0)[..., None],
          "albedo": np.full((R, R, R, 3), 0.5, np.float32)}
     if specular:
         p["roughness"] = np.full((R, R, R, 1), 0.5, np.float32)
     if unknown_lights:
-        p["env"] = constant_radiance_coeffs((0.5, 0.5, 0.5), cfg.sh_degree).ravel()
-        if cfg.fit_sun:
-            p["sun_dir"] = np.array([0.3, 1.0, 0.4], np.float32)
-            p["sun_E"] = np.array([1.5, 1.5, 1.5], np.float32)
+        est = estimate_lights(data, p["sigma"][..., 0], cfg.sh_degree, cfg.fit_sun) \
+            if cfg.light_init == "data" else None
+        if est is None:  # light_init 'fixed', or too few usable pixels to estimate from
+            est = {"env": constant_radiance_coeffs((0.5, 0.5, 0.5), cfg.sh_degree).ravel()}
+            if cfg.fit_sun:
+                est["sun_dir"] = np.array([0.3, 1.0, 0.4], np.float32)
+                est["sun_E"] = np.array([1.5, 1.5, 1.5], np.float32)
+        p.update(est)
     return p
+
+
+#: Albedo the light estimate assumes (the albedo grid starts at this value).
+INIT_ALBEDO = 0.5
+
+
+def estimate_lights(data: FitData, sigma: np.ndarray, degree: int, sun: bool, views: int = 8,
+                    res: int = 64, min_pixels: int = 64) -> dict | None:
+    """Stage-0 unknown lights from the training pixels and the normals of the initial σ.
+
+    The normals and opacity of ``sigma`` (the visual hull's density) are rendered from
+    ``views`` training cameras at ``res`` pixels; on the pixels that are opaque in both the
+    mask and the render, the RGB is fitted by least squares as ``a_0 + a · n`` per channel
+    (a degree-1 irradiance times an albedo of :data:`INIT_ALBEDO`).  For a clamped-cosine
+    sun ``E_s max(n·l, 0)`` over normals spread on the sphere, that regression gives
+    ``a = ρ E_s l / (2π)`` and ``a_0 = ρ (E_a + E_s / 4) / π`` (``E_a`` the ambient
+    irradiance): ``l`` is the direction of the luminance of ``a``.
+
+    Returns
+    -------
+    dict or None
+        ``env`` (constant band only with a sun; degree-1 bands from ``a`` without),
+        ``sun_dir``, ``sun_E`` (with ``sun``) as float32 arrays, all finite and the
+        irradiances positive; ``None`` when fewer than ``min_pixels`` pixels qualify or
+        the fit is degenerate.
+    """
+    from ..field.march import render_aovs
+    from ..field.sh import sh_count
+
+    N, H, W = data.images.shape[:3]
+    idx = np.unique(np.linspace(0, N - 1, min(N, int(views))).round().astype(int))
+    field = Field(data.bbox_min, data.bbox_max, np.asarray(sigma, np.float32))
+    X, Y = [], []
+    for i in idx:
+        w = int(min(res, W))
+        cam = data.cameras[i].with_resolution(w)
+        aov = render_aovs(field, cam, aovs=("normal", "opacity"))
+        h = aov["opacity"].shape[0]
+        rows = np.minimum(((np.arange(h) + 0.5) * H / h).astype(int), H - 1)
+        cols = np.minimum(((np.arange(w) + 0.5) * W / w).astype(int), W - 1)
+        img = data.images[i][rows][:, cols]
+        n = aov["normal"]
+        ok = (img[..., 3] > 0.99) & (aov["opacity"] > 0.9) & np.all(np.isfinite(n), -1) \
+            & (np.linalg.norm(n, axis=-1) > 0.5) & np.all(np.isfinite(img[..., :3]), -1)
+        X.append(n[ok])
+        Y.append(img[..., :3][ok])
+    X, Y = np.concatenate(X).astype(np.float64), np.concatenate(Y).astype(np.float64)
+    if len(X) < min_pixels:
+        return None
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    A = np.concatenate([np.ones((len(X), 1)), X], 1)
+    coef, *_ = np.linalg.lstsq(A, Y, rcond=None)  # (4, 3): a_0 and a (x, y, z) per channel
+    if not np.all(np.isfinite(coef)):
+        return None
+    a0, a = coef[0], coef[1:]
+    luma = a @ np.array([0.2126, 0.7152, 0.0722])
+    norm = float(np.linalg.norm(luma))
+    if norm < 1e-6:
+        return None
+    l = luma / norm
+    rho = INIT_ALBEDO
+    K = sh_count(degree)
+    env = np.zeros((K, 3))
+    out = {}
+    y00 = 0.28209479177387814
+    w = np.array([0.2126, 0.7152, 0.0722])
+    if sun:  # grey lights (the colour goes to the albedo, as the white-balance term wants)
+        E_s = np.full(3, max(2.0 * np.pi * float(l @ luma) / rho, 0.05))
+        E_a = np.full(3, max(np.pi * float(a0 @ w) / rho - E_s[0] / 4.0, 0.05 * E_s[0]))
+        env[0] = E_a / np.pi / y00
+        out["sun_dir"] = l.astype(np.float32)
+        out["sun_E"] = E_s.astype(np.float32)
+    else:  # E(n) = Σ Â_l c_k Y_k(n) with Â_0 = π, Â_1 = 2π/3; Y ≈ ρ E / π
+        env[0] = np.maximum(a0 / rho, 0.02) / y00
+        if K > 1:
+            c1 = np.pi * a / (rho * (2.0 * np.pi / 3.0) * 0.4886025119029199)  # (x, y, z) rows
+            env[1], env[2], env[3] = c1[1], c1[2], c1[0]
+    out["env"] = env.ravel().astype(np.float32)
+    if not all(np.all(np.isfinite(v)) for v in out.values()):
+        return None
+    return out
 
 
 def upsample(params: dict, res: int) -> dict:
@@ -66,12 +157,18 @@ def stage_field(data: FitData, params: dict) -> Field:
 
 def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: list,
                  specular: bool) -> Field:
-    """The fitted :class:`Field`: grids, occupancy and, in ``meta``, its shading state and provenance."""
+    """The fitted :class:`Field`: grids, occupancy and, in ``meta``, its shading state and provenance.
+
+    ``meta["fit_config"]`` is ``cfg`` as given (densities in reference units);
+    ``meta["density_scale"]`` the factor to world densities of this box
+    (:func:`~npr_mi.fit.hull.density_scale`).
+    """
+    ks = density_scale(data.bbox_min, data.bbox_max)
     meta = {
         "fit_config": cfg.to_dict(), "seed": int(seed), "dataset_hash": data.digest(),
         "lights": jsonable(data.lights), "background": list(cfg.background),
         "specular": bool(specular), "fixed_f0": float(cfg.fixed_f0),
-        "sh_degree": int(cfg.sh_degree), "fit_stats": stats,
+        "sh_degree": int(cfg.sh_degree), "fit_stats": stats, "density_scale": float(ks),
         "fit_seconds": float(sum(s["seconds"] for s in stats)),
     }
     for k in ("env", "sun_dir", "sun_E"):
@@ -84,7 +181,7 @@ def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: 
         meta["shaded_with_normal_grid"] = True
     elif cfg.normal_grid_blur > 0:
         normal = smoothed_normals(sigma, normal_blur_voxels(cfg.normal_grid_blur, sigma.shape[0]),
-                                  cfg.normal_sigma_sat)
+                                  cfg.normal_sigma_sat * ks)
         meta["normal_source"] = "smoothed"
     else:
         normal = None

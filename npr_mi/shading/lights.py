@@ -212,3 +212,46 @@ def model_lights(lights) -> list | None:
                          for L in lights):
         return None
     return lights
+
+
+# --- the light a fitted field estimated ------------------------------------------
+#: The ``--light`` spelling that takes the light from the fitted field itself.
+FITTED = "fitted"
+
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def has_fitted_lights(meta) -> bool:
+    """Whether a field's ``meta`` holds lights estimated by the fit (an environment or a sun)."""
+    meta = meta or {}
+    return any(k in meta for k in ("env", "sun_dir", "sun_E"))
+
+
+def fitted_light(meta) -> Light:
+    """The NPR light of a field fitted with unknown lights, from its ``meta``.
+
+    The fitted sun (``sun_dir``, the unit vector toward it) as a directional light; a
+    fit without a sun gives the brightest direction of its SH environment (the
+    luminance of the degree-1 band, ``[Y_1-1, Y_10, Y_11] ∝ [y, z, x]``).
+
+    Raises
+    ------
+    ValueError
+        Naming ``light`` when ``meta`` holds no fitted lights, or only a direction-less
+        (constant) environment.
+    """
+    meta = meta or {}
+    if "sun_dir" in meta:
+        d = np.asarray(meta["sun_dir"], np.float64).reshape(-1)
+        if d.shape == (3,) and np.all(np.isfinite(d)) and np.linalg.norm(d) > 1e-12:
+            return Light("directional", tuple(-d / np.linalg.norm(d)))
+    if "env" in meta:
+        env = np.asarray(meta["env"], np.float64).reshape(-1)
+        if env.size >= 12 and env.size % 3 == 0 and np.all(np.isfinite(env)):
+            c = env.reshape(-1, 3) @ _LUMA  # luminance per SH coefficient
+            toward = np.array([c[3], c[1], c[2]])  # (x, y, z) of the degree-1 band
+            n = float(np.linalg.norm(toward))
+            if n > 1e-9 * max(1.0, abs(float(c[0]))):
+                return Light("directional", tuple(-toward / n))
+    raise ValueError("light: 'fitted' needs a field fitted with the lights hidden (npr-mi fit "
+                     "--hide-lights); this field has no fitted sun or directional environment")
