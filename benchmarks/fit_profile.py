@@ -664,15 +664,9 @@ def main(argv=None):
     outp.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(outp, suffix=".json") as tmp:
         Path(tmp).write_text(json.dumps(out, indent=1, default=float))
-    import contextlib
-    import io
+    from _report import print_and_save
 
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        print_table(out)
-    print(buf.getvalue(), end="")
-    with atomic_path(Path(args.out).with_suffix(".md"), suffix=".md") as tmp:
-        Path(tmp).write_text(buf.getvalue())
+    print_and_save(print_table, out, Path(args.out).with_suffix(".md"))
     print(f"wrote {outp}")
 
 

@@ -295,7 +295,6 @@ def main(argv=None):
     from npr_mi.data import load_dataset
     from npr_mi.field.io import load_field
     from npr_mi.fit.config import preset as make_preset
-    from npr_mi.utils import atomic_path
 
     cfg = make_preset(args.preset)
     short = cfg.replace(iterations=tuple(min(i, args.steps) for i in cfg.iterations),
@@ -373,15 +372,9 @@ def main(argv=None):
     out = Path(args.out)
     _save(result, out)
     plot(result, out.with_suffix(".png"))
-    import contextlib
-    import io
+    from _report import print_and_save
 
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        print_summary(result)
-    print(buf.getvalue(), end="")
-    with atomic_path(Path(args.out).with_suffix(".md"), suffix=".md") as tmp:
-        Path(tmp).write_text(buf.getvalue())
+    print_and_save(print_summary, result, Path(args.out).with_suffix(".md"))
     print(f"wrote {out} and {out.with_suffix('.png')}")
 
 
