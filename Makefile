@@ -8,9 +8,9 @@ export DRJIT_CACHE_DIR ?= $(HOME)/.drjit
 # loadgroup: a module marked xdist_group builds its module fixtures on one worker only
 PYTEST_ARGS ?= -n 2 --dist loadgroup
 
-.PHONY: demo test setup llvm bench clean
+.PHONY: demo test setup llvm chromium bench clean
 
-setup: llvm $(STAMP)
+setup: llvm chromium $(STAMP)
 
 # Dr.Jit 1.5 aborts with LLVM < 16 ("Cannot select ... fminimum"); install LLVM 19 where needed.
 llvm:
@@ -22,6 +22,18 @@ llvm:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libllvm19 >/dev/null; \
 	else \
 	  echo "warning: no apt-get; make sure Dr.Jit finds LLVM >= 16 (set DRJIT_LIBLLVM_PATH)"; \
+	fi
+
+# The viewer's browser test drives Debian's Chromium with Playwright (whose own browser download is not used).
+chromium:
+	@if [ -x /usr/bin/chromium ]; then \
+	  true; \
+	elif command -v apt-get >/dev/null 2>&1; then \
+	  echo "installing chromium (the browser test of npr-mi view)"; \
+	  SUDO=; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null; \
+	else \
+	  echo "warning: no apt-get; the browser test of npr-mi view needs /usr/bin/chromium"; \
 	fi
 
 # Tested versions from constraints.txt (pyproject.toml keeps the lower bounds); reruns only when either changes.

@@ -31,6 +31,8 @@ import npr_mi  # noqa: E402
 import mitsuba as mi  # noqa: E402
 
 from npr_mi.data import DatasetConfig, make_dataset  # noqa: E402
+
+from npr_mi.demo import DEMO_RADIUS  # noqa: E402
 from npr_mi.data.dataset import LINE_TYPES, _write_mask_png, write_rgba_png  # noqa: E402
 from npr_mi.data.exr import write_exr  # noqa: E402
 from npr_mi.data.groundtruth import ViewRenderer, load_scene, material_table, render_gt  # noqa: E402
@@ -46,7 +48,7 @@ def _psnr(a, b, mask=None):
 
 
 def main() -> None:
-    cfg = DatasetConfig()
+    cfg = DatasetConfig(radius=DEMO_RADIUS)
     res: dict = {"scene": str(SCENE.relative_to(ROOT)), "settings": cfg.__dict__.copy(),
                  "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                              "mitsuba": mi.__version__, "variant": mi.variant(),

@@ -39,6 +39,8 @@ import npr_mi  # noqa: E402,F401
 import mitsuba as mi  # noqa: E402
 
 from npr_mi.data import DatasetConfig  # noqa: E402
+
+from npr_mi.demo import DEMO_RADIUS  # noqa: E402
 from npr_mi.data.gt_lines import mesh_lines  # noqa: E402
 from npr_mi.edges.creases import CreaseConfig, field_creases  # noqa: E402
 from npr_mi.edges.image import depth_edges, normal_edges  # noqa: E402
@@ -335,7 +337,7 @@ def main(argv=None):
             tmp.write_text(json.dumps(res, indent=2))
         print(f"wrote {out}")
         return
-    cfgd = DatasetConfig(test_views=views, res=a.res)
+    cfgd = DatasetConfig(test_views=views, res=a.res, radius=DEMO_RADIUS)
     cams = cfgd.cameras("test")
     scan_cfgs = {"scan-sigma": ScanConfig(mode="sigma"), "scan-opacity": ScanConfig(mode="opacity")}
     res = {"setup": {"views": views, "res": a.res, "grid": a.grid, "tol_px": TOL, "orbit": {
@@ -395,7 +397,7 @@ def main(argv=None):
         path, sc = spec.rsplit(":", 1)
         field = load_field(path)
         scene = load_scene(sc)
-        fcams = DatasetConfig(test_views=views, res=a.fit_res or a.res).cameras("test")
+        fcams = DatasetConfig(test_views=views, res=a.fit_res or a.res, radius=DEMO_RADIUS).cameras("test")
         gts = [mesh_lines(scene, c, crease_deg=30.0) for c in fcams]
         rec = run_detectors(field, fcams, gts, scan_cfgs)
         rec["res"] = fcams[0].width

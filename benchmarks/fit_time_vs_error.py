@@ -35,6 +35,7 @@ import mitsuba as mi  # noqa: E402
 
 import npr_mi  # noqa: E402,F401
 from npr_mi.data import DatasetConfig, dataset_matches, load_dataset, make_dataset  # noqa: E402
+from npr_mi.demo import DEMO_RADIUS  # noqa: E402
 from npr_mi.eval import evaluate  # noqa: E402
 from npr_mi.field.normals import normal_blur_voxels, smoothed_normals  # noqa: E402
 from npr_mi.fit import fit_data, fit_field  # noqa: E402
@@ -49,7 +50,8 @@ KEYS = ("psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_err", "ma
 
 
 def _dataset(scene: str, args) -> Path:
-    cfg = DatasetConfig(views=args.views, test_views=args.test_views, res=args.res, spp=args.spp)
+    cfg = DatasetConfig(views=args.views, test_views=args.test_views, res=args.res, spp=args.spp,
+                        radius=DEMO_RADIUS)
     xml = ROOT / "scenes" / f"{scene}.xml"
     out = Path(args.data_dir) / f"{scene}_{args.views}v_{args.res}px_{args.spp}spp"
     if not dataset_matches(out, xml, cfg):

@@ -93,8 +93,9 @@ def slope(xs, ys):
 
 def dataset(args, views: int, res: int) -> Path:
     from npr_mi.data import DatasetConfig, dataset_matches, make_dataset
+    from npr_mi.demo import DEMO_RADIUS
 
-    cfg = DatasetConfig(views=views, test_views=2, res=res, spp=args.spp)
+    cfg = DatasetConfig(views=views, test_views=2, res=res, spp=args.spp, radius=DEMO_RADIUS)
     out = Path(args.data_dir) / f"{Path(args.scene).stem}_{views}v_{res}px_{args.spp}spp"
     if not dataset_matches(out, args.scene, cfg):
         print(f"  rendering {out} ...", flush=True)

@@ -133,13 +133,19 @@ def _dataset_options(sp, defaults):
     sp.add_argument("--seed", type=int, default=defaults.seed, help="seed of cameras and renders (default %(default)s)")
     sp.add_argument("--max-depth", type=int, default=defaults.max_depth,
                     help="path length of the path tracer (default %(default)s: one indirect bounce)")
+    sp.add_argument("--radius", type=float, default=defaults.radius, metavar="R",
+                    help="camera distance in half-extents of the scene's box (default: "
+                         + ("%(default)s" if defaults.radius is not None else "the distance set by --fill") + ")")
+    sp.add_argument("--fill", type=float, default=defaults.fill, metavar="F",
+                    help="without --radius: median share of the picture the object covers (default %(default)s)")
 
 
 def _dataset_config(args):
     from npr_mi.data.dataset import DatasetConfig
 
     return DatasetConfig(views=args.views, test_views=args.test_views, res=args.res, spp=args.spp,
-                         seed=args.seed, max_depth=args.max_depth).validate()
+                         seed=args.seed, max_depth=args.max_depth, radius=args.radius,
+                         fill=args.fill).validate()
 
 
 @verb
@@ -182,6 +188,7 @@ def _scene_inputs(scene):
 @verb
 def _add_demo(sub):
     from npr_mi.data.dataset import DatasetConfig
+    from npr_mi.demo import DEMO_RADIUS
 
     sp = sub.add_parser("demo", help="the main job on a scene: dataset, fit, eval, every style, summary sheet")
     sp.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
@@ -190,7 +197,7 @@ def _add_demo(sub):
                     help="fit preset (default %(default)s)")
     sp.add_argument("--iterations", type=_iterations, default=None, metavar="N,N,...",
                     help="fit iterations per stage instead of the preset's")
-    _dataset_options(sp, DatasetConfig())
+    _dataset_options(sp, DatasetConfig(radius=DEMO_RADIUS))
     sp.set_defaults(func=_cmd_demo)
 
 
@@ -641,6 +648,68 @@ def _render_swapped(out, render, keep=()):
         raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+# ================================================================== view ===
+# `npr-mi view FIT.npz [--dataset DS] [--port 8080]`: a live web viewer (npr_mi.viewer).
+
+@verb
+def _add_view(sub):
+    sp = sub.add_parser("view", help="a live web viewer of a fitted field: orbit, pick styles, drag parameters")
+    sp.add_argument("fit", metavar="FIT.npz", help="fitted field file")
+    sp.add_argument("--dataset", default=None, metavar="DATASET", help="dataset folder: its test cameras as views")
+    sp.add_argument("--port", type=_nonneg_int("--port"), default=8080, help="port (default %(default)s; 0: any free)")
+    sp.add_argument("--host", default="127.0.0.1", help="address to listen on (default %(default)s)")
+    sp.add_argument("--max-res", type=_positive_int("--max-res"), default=512,
+                    help="longest side of the full-resolution frame in pixels (default %(default)s)")
+    sp.add_argument("--out", default="view", metavar="DIR", help="folder of saved PNGs and videos (default %(default)s)")
+    sp.set_defaults(func=_cmd_view)
+
+
+def _cmd_view(args):
+    from pathlib import Path
+
+    from npr_mi.utils import check_output
+
+    if not Path(args.fit).is_file():
+        raise CLIError(f"FIT {args.fit}: no such file")
+    if args.dataset is not None and not Path(args.dataset).is_dir():
+        raise CLIError(f"argument --dataset: {args.dataset}: no such dataset folder")
+    if args.port > 65535:
+        raise CLIError(f"argument --port: must be <= 65535, got {args.port}")
+    if args.max_res > MAX_RENDER_RES:
+        raise CLIError(f"argument --max-res: at most {MAX_RENDER_RES} pixels, got {args.max_res}")
+    check_output(args.out, "--out", [("FIT", args.fit), ("--dataset", args.dataset)], folder=True)
+    from npr_mi import viewer
+
+    try:
+        viewer.check_port_free(args.host, args.port)
+    except OSError as e:
+        raise CLIError(f"argument --port: {args.host}:{args.port}: cannot listen ({e.strerror or e})")
+    from npr_mi.field.io import load_field
+
+    load_field(args.fit)  # a file that is not a field fails here, naming it
+    viewer.serve(args.fit, args.dataset, host=args.host, port=args.port, max_res=args.max_res, out=args.out)
+    return 0
+
+
+# ================================================================= batch ===
+# `npr-mi batch JOB.toml [--address ADDR] [--out DIR]`: a job file's units as Ray tasks (npr_mi.batch).
+
+@verb
+def _add_batch(sub):
+    sp = sub.add_parser("batch", help="run a job file (scenes or datasets x styles x sweeps) as Ray tasks")
+    sp.add_argument("job", metavar="JOB.toml", help="job file (schema: the docstring of npr_mi.batch)")
+    sp.add_argument("--address", default=None, metavar="ADDR",
+                    help="Ray cluster to run on (default: $RAY_ADDRESS, else a new local Ray)")
+    sp.add_argument("--out", default=None, metavar="DIR", help="output folder (default: the job's out)")
+    sp.set_defaults(func=_cmd_batch)
+
+
+def _cmd_batch(args):
+    from npr_mi.batch import cli_batch
+
+    return cli_batch(args.job, address=args.address, out=args.out)
 
 
 # ----------------------------------------------------------------- main ---

@@ -60,6 +60,13 @@ def light_spec(lights) -> str:
     return "headlight"
 
 
+#: Camera distance of the demo's datasets in half-extents of the scene box: the
+#: fixed framing the shipped scenes' benchmark numbers are measured with (the
+#: object covers 45-60 % of the pictures), so that they compare across versions.
+#: ``npr-mi dataset`` frames by ``fill`` instead.
+DEMO_RADIUS = 4.5
+
+
 def _key(fit_key: str, cfg: DemoConfig) -> str:
     rec = {"fit": fit_key, "demo": asdict(cfg), "styles": DEMO_STYLES}
     return hashlib.sha256(json.dumps(rec, sort_keys=True, default=list).encode()).hexdigest()
@@ -81,7 +88,8 @@ def run_demo(out="out/demo", scene=None, settings=None, config: DemoConfig | Non
     scene : path, optional
         Mitsuba XML scene; default ``scenes/spot.xml``.
     settings : DatasetConfig, optional
-        Dataset settings (default: :class:`~npr_mi.data.dataset.DatasetConfig`).
+        Dataset settings (default: :class:`~npr_mi.data.dataset.DatasetConfig` with
+        the cameras at :data:`DEMO_RADIUS`).
     config : DemoConfig, optional
         Preset, seed, video and line settings.
     fit_config : FitConfig, optional
@@ -102,6 +110,10 @@ def run_demo(out="out/demo", scene=None, settings=None, config: DemoConfig | Non
     scene = Path(scene) if scene else default_scene()
     times = {}
     t0 = time.perf_counter()
+    if settings is None:
+        from .data.dataset import DatasetConfig
+
+        settings = DatasetConfig(radius=DEMO_RADIUS)
     ds = ensure_dataset(scene, out, settings)
     times["dataset_s"] = time.perf_counter() - t0
     log(("reused " if ds.reused else "wrote ") + str(ds.path))

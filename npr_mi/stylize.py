@@ -3,7 +3,8 @@
 ``render_fit(fit, style, light, views, res, out)`` is the ``npr-mi render``
 verb as a function; :func:`render_views` is the same pipeline for any source
 of AOVs (a function ``(camera, names) -> aov dict``), so it runs on synthetic
-AOVs as well as on a field.
+AOVs as well as on a field.  Each view is drawn by
+:class:`npr_mi.frame.FrameRenderer`, as interactive viewers draw theirs.
 
 Styles
 ------
@@ -223,8 +224,6 @@ def render_views(aov_fn, cameras, style: str, out_dir, light=None, background=(1
     list of Path
         The files written (PNG per view, EXR per view for raw AOVs, render.json).
     """
-    from .shading.field import shade_aovs
-
     if style not in STYLES:
         raise ValueError(f"style: expected one of {', '.join(STYLES)}, got {style!r}")
     if len(cameras) < 1:
@@ -239,31 +238,23 @@ def render_views(aov_fn, cameras, style: str, out_dir, light=None, background=(1
         raise ValueError("style: 'rgb' needs the field's own forward model (rgb_fn)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    from .edges import LinesConfig, draw_lines
+    from .edges import LinesConfig
 
     lines = (lines if lines is not None else LinesConfig()).validate()
     if lines.active and style not in tuple(SHADED_STYLES) + ("lines",):
         raise ValueError(f"edges/creases: lines are drawn on the shaded styles and 'lines', not {style!r}")
-    names = needed_aovs(params if style in SHADED_STYLES else style, light, has_roughness) if style != "lines" else ()
-    names = tuple(dict.fromkeys(names + lines.aovs()))
+    from .frame import FrameRenderer, srgb_encoded
+
+    frames = FrameRenderer(field, bg, aov_fn=aov_fn, rgb_fn=rgb_fn, has_roughness=has_roughness)
     written = []
     for i, cam in enumerate(progress(cameras, desc=f"render {style}", unit="view")):
         stem = out / f"{style}_{i:03d}"
-        if style == "rgb":
-            rgb, _ = rgb_fn(cam)
-            written.append(write_png(stem.with_suffix(".png"), rgb))
-            continue
-        aovs = aov_fn(cam, names) if names else {}
+        fr = frames.frame(cam, style, params if style in SHADED_STYLES else None, lines, light)
         if style in RAW_STYLES:
             from .data.exr import write_exr
 
-            written.append(write_exr(stem.with_suffix(".exr"), {style: aovs[style], "opacity": aovs["opacity"]}))
-            pic = aov_picture(aovs, style, bg)
-            written.append(write_png(stem.with_suffix(".png"), pic, srgb=style == "albedo"))
-        else:
-            img = shade_aovs(aovs, params, light, cam, bg) if style != "lines" else None
-            img = draw_lines(img, style, cam, aovs, field, lines, background=bg)
-            written.append(write_png(stem.with_suffix(".png"), img))
+            written.append(write_exr(stem.with_suffix(".exr"), {style: fr.aovs[style], "opacity": fr.aovs["opacity"]}))
+        written.append(write_png(stem.with_suffix(".png"), fr.image, srgb=srgb_encoded(style)))
     cfg = config or RenderConfig(style=style, light=light.spec(), views=f"cameras:{len(cameras)}",
                                  background=bg)
     info = cfg.to_dict()
@@ -313,6 +304,9 @@ def dataset_orbit(dataset, n: int, res: int | None = None) -> list | None:
     names = {f.name for f in dc_fields(DatasetConfig)}
     try:
         cfg = DatasetConfig(**{k: v for k, v in settings.items() if k in names})
+        framing = meta.get("framing")
+        if cfg.radius is None and isinstance(framing, dict):  # framed by fill: the distance it chose
+            cfg.radius = float(framing.get("radius"))
         cfg.test_views = int(n)
         if res is not None:
             cfg.res = int(res)

@@ -23,11 +23,20 @@ behind the sample, written without dividing by a transmittance that may underflo
 Every sample's gradient is scattered into the parameter grids inside the loop
 (``dr.backward_from``), so no AD graph of the loop is kept and no iteration limit
 is needed.  Shadow transmittance grids are treated as constants (refreshed by the fit).
+
+Occupied range (:meth:`FieldFitIntegrator.set_support`): given a boolean grid over the box
+of the cells where a sample can have σ > 0 (the cells whose trilinear stencil touches a
+texel that may hold density), each ray first finds, with one lookup per lattice sample,
+the first and last lattice samples ``[k_lo, k_hi)`` that fall into such a cell, and both
+passes march only those.  The skipped samples have σ = 0, weight 0 and transmittance 1,
+so the result is the one of the full lattice, bit for bit, and so are the gradients of
+every texel the support grid marks.
 """
 from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from mitsuba.ad.integrators.common import RBIntegrator
 
@@ -75,6 +84,7 @@ class FieldFitIntegrator(RBIntegrator):
         if self.step_scale <= 0:
             raise ValueError(f"step_scale: must be > 0, got {self.step_scale}")
         self.model = None
+        self.support = None
         path = props.get("field", "")
         if path:
             from npr_mi.field.io import load_field
@@ -86,9 +96,66 @@ class FieldFitIntegrator(RBIntegrator):
         """Longest world-space marching segment of the attached model."""
         return float(self.step_scale * min(self.model.voxel_size))
 
+    def set_support(self, mask) -> None:
+        """Restrict both passes to the lattice samples that fall into ``mask``'s cells.
+
+        Parameters
+        ----------
+        mask : (Z, Y, X) bool array or None
+            Cells (tiling the model's box) outside of which σ is zero at every point,
+            e.g. :func:`npr_mi.field.occupancy.sample_support` of the texels that may
+            hold density; ``None`` marches the whole chord.
+        """
+        if mask is None:
+            self.support = None
+            return
+        m = np.asarray(mask)
+        if m.ndim != 3 or m.dtype != bool or 0 in m.shape:
+            raise ValueError(f"mask: expected a non-empty (Z, Y, X) bool grid, got {m.dtype} {m.shape}")
+        self.support = (mi.Bool(np.ascontiguousarray(m).ravel()), tuple(int(s) for s in m.shape))
+
+    def _lattice(self, o, d, jitter):
+        model = self.model
+        t0, t1, hit = ray_box(model.bbox_min, model.bbox_max, o, d)
+        n, delta = segments(t0, t1, hit, dr.opaque(mi.Float, self.step_size()))
+        return t0, hit, n, delta, sample_offset(jitter)
+
+    def sample_range(self, o, d, jitter, active=True):
+        """First and one-past-last lattice sample ``(k_lo, k_hi)`` of each ray inside the support.
+
+        Without a support grid: ``(0, n)``, the whole chord.  Rays with no sample in the
+        support get ``k_lo >= k_hi`` (nothing to march).
+        """
+        t0, hit, n, delta, off = self._lattice(o, d, jitter)
+        if self.support is None:
+            return mi.Float(0.0), dr.select(mi.Bool(active) & hit, n, 0.0)
+        return self._support_range(o, d, t0, hit, n, delta, off, active)
+
+    @dr.syntax
+    def _support_range(self, o, d, t0, hit, n, delta, off, active):
+        grid, (Z, Y, X) = self.support
+        lo = mi.ScalarPoint3f(self.model.bbox_min.tolist())
+        scale = mi.ScalarVector3f((np.array([X, Y, Z], np.float64)
+                                   / (self.model.bbox_max - self.model.bbox_min)).tolist())
+        k = mi.Float(0.0)
+        first = mi.Float(n)
+        last = mi.Float(-1.0)
+        act = mi.Bool(active) & hit & (n > 0)
+        while act:
+            c = (dr.fma(d, sample_distance(t0, k, off, delta), o) - lo) * scale
+            ix = mi.UInt32(dr.clip(dr.floor(c.x), 0, X - 1))
+            iy = mi.UInt32(dr.clip(dr.floor(c.y), 0, Y - 1))
+            iz = mi.UInt32(dr.clip(dr.floor(c.z), 0, Z - 1))
+            occ = dr.gather(mi.Bool, grid, (iz * Y + iy) * X + ix, act)
+            first = dr.select(occ & (k < first), k, first)
+            last = dr.select(occ, k, last)
+            k += 1.0
+            act &= k < n
+        return first, last + 1.0
+
     @dr.syntax
     def march(self, mode, o, d, jitter, δL=None, δA=None, L_total=None, A_total=None,
-              δN=None, active=True):
+              δN=None, active=True, k_range=None):
         """March rays ``(o, d)``; primal returns ``(L, A)``, backward propagates ``δL, δA``.
 
         Parameters
@@ -105,20 +172,22 @@ class FieldFitIntegrator(RBIntegrator):
             Result of the primal pass (backward only).
         δN : mi.Float, optional
             Weight of the normal-consistency term per ray (backward only).
+        k_range : (mi.Float, mi.Float), optional
+            :meth:`sample_range` of the rays (computed here when not given).
         """
         if self.model is None:
             raise RuntimeError("field_fit: no field attached (set the 'field' property or .model)")
         model = self.model
         primal = mode == dr.ADMode.Primal
-        t0, t1, hit = ray_box(model.bbox_min, model.bbox_max, o, d)
-        n, delta = segments(t0, t1, hit, dr.opaque(mi.Float, self.step_size()))
-        active = mi.Bool(active) & hit & (n > 0)
-        off = sample_offset(jitter)
+        t0, hit, n, delta, off = self._lattice(o, d, jitter)
+        k_lo, k_hi = k_range if k_range is not None else self.sample_range(o, d, jitter, active)
+        k_hi = dr.minimum(k_hi, n)
+        active = mi.Bool(active) & hit & (k_lo < k_hi)
         wo = -d
         bg = mi.Color3f(model.background)
         eps = self.transmittance_eps
 
-        k = mi.Float(0.0)
+        k = mi.Float(k_lo)
         T = mi.Float(1.0)
         L = mi.Color3f(0.0)
         A = mi.Float(0.0)
@@ -153,7 +222,7 @@ class FieldFitIntegrator(RBIntegrator):
                 tr = dr.detach(tr)
             T *= tr
             k += 1.0
-            active &= (k < n) & (T > eps)
+            active &= (k < k_hi) & (T > eps)
         return L + T * bg, A
 
     def sample(self, mode, scene, sampler, ray, δL=None, state_in=None, active=True, **kwargs):

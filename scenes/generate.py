@@ -16,6 +16,8 @@ Writes, next to this file:
   differ), stored as float ``red green blue`` vertex properties that Mitsuba's PLY loader
   exposes as the mesh attribute ``vertex_color``; used by ``cow.xml``, ``teapot.xml`` and
   ``rocker-arm.xml`` through a ``mesh_attribute`` texture;
+* ``bricks.xml``, ``truss.xml`` and their meshes in ``assemblies/`` — the procedural multi-part
+  scenes of ``assemblies.py`` (small parts, thin bars, gaps of 1-3 voxels of a 256³ grid);
 * ``placed/<scene>_<placement>.xml`` — every scene of :data:`PLACED_SCENES` moved to the
   placements of :data:`PLACEMENTS` (:func:`placed_xml`): its bounding box at half-size 0.5 or
   1.5, or at half-size 1 centred on (0.3, -0.2, 0.25); light positions move with the shapes.
@@ -95,6 +97,7 @@ def sky_envmap(width: int = 128, height: int = 64) -> np.ndarray:
 # ---------------------------------------------------------------- coloured meshes ---
 #: The shipped meshes without UVs that get a vertex-colour checker (``<name>.obj`` -> ``<name>.ply``).
 COLOURED_MESHES = ("cow", "teapot", "rocker-arm")
+ASSEMBLIES = ("bricks", "truss")
 #: Edge of the checker cubes in the normalised object space ([-1, 1]³): about 26 voxels of a
 #: 128³ grid over the box, so a fitted albedo grid can resolve the pattern.
 CHECKER_CELL = 0.45
@@ -271,9 +274,14 @@ def main() -> None:
         v = normalise(v)
         write_ply(HERE / f"{name}.ply", v, f, checker_colors(v),
                   f"{name}.obj normalised to [-1, 1]^3 with a 3-D checker in vertex colours (scenes/generate.py)")
+    sys.path.insert(0, str(HERE))
+    import assemblies
+
+    for name in ASSEMBLIES:
+        assemblies.write(name, write_obj)
     placed = write_placements()
-    print(f"wrote torus.obj, sphere.obj, sky.exr, {', '.join(n + '.ply' for n in COLOURED_MESHES)} "
-          f"and {len(placed)} scenes in placed/")
+    print(f"wrote torus.obj, sphere.obj, sky.exr, {', '.join(n + '.ply' for n in COLOURED_MESHES)}, "
+          f"{', '.join(n + '.xml' for n in ASSEMBLIES)} with assemblies/ and {len(placed)} scenes in placed/")
 
 
 if __name__ == "__main__":

@@ -255,3 +255,26 @@ def test_both_sources_keep_only_what_grid_and_sigma_agree_on(cube_field):
     assert np.all(both.angle <= np.minimum(grid.angle, cubic.angle) + 1e-4)
     assert np.allclose(both.angle, np.minimum(grid.angle, cubic.angle), atol=1e-4)
     assert line_prf(both.lines, grid.lines, tol=1.5).f > 0.8  # the cube's edges are in both sources
+
+
+def test_lines_only_response_gives_the_same_lines(cube_field):
+    # full_angle=False measures σ's angle only where the grid's could still make a line pixel
+    from npr_mi.field.normals import smoothed_normals
+
+    f = Field(cube_field.bbox_min, cube_field.bbox_max, cube_field.sigma)
+    f.normal = smoothed_normals(f.sigma, 1.0, 20.0)
+    for pos in CORNER_VIEWS:
+        cam = Camera(look_at(pos), 64, 64, FOV)
+        a = _aovs(f, cam)
+        m = a["opacity"] > 0.5
+        full = field_creases(f, cam, a["depth"], m)
+        fast = field_creases(f, cam, a["depth"], m, full_angle=False)
+        assert full.lines.sum() > 30
+        assert np.array_equal(full.lines, fast.lines) and np.array_equal(full.kind, fast.kind)
+        # above the hysteresis level both hold the full response; below it the fast map only
+        # bounds it from above
+        lo = 0.7 * 30.0
+        hi = fast.angle > lo
+        np.testing.assert_array_equal(fast.angle[hi], full.angle[hi])
+        assert np.all(fast.angle >= full.angle - 1e-6)
+        assert np.all(full.angle[~hi] <= lo)

@@ -1,5 +1,6 @@
 """Datasets: the layout we write, reading it and plain NeRF-synthetic folders, bad folders, atomic writes."""
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import colour
@@ -31,7 +32,8 @@ def test_layout_and_json_follow_nerf_synthetic(prim):
             assert img.shape == (32, 32, 4) and img.dtype == np.uint8
             assert set(read_exr(prim / fr["gt"])) >= {"albedo", "depth", "normal", "roughness", "mask"}
             assert set(fr["lines"]) == {"silhouette", "crease", "border"}
-        cams = SMALL.cameras(split, bbox=meta["bbox"])      # framed around the scene's box
+        # framed around the scene's box, at the distance the fill chose (recorded in meta.json)
+        cams = replace(SMALL, radius=meta["framing"]["radius"]).cameras(split, bbox=meta["bbox"])
         np.testing.assert_allclose([fr["transform_matrix"] for fr in tf["frames"]], [c.c2w for c in cams],
                                    atol=1e-6)
     lights = json.loads((prim / "lights.json").read_text())
@@ -56,7 +58,11 @@ def test_load_our_layout(prim):
     sil = ds.gt_stack("silhouette")
     assert sil.sum() > 20
     d = ds.gt_stack("depth")[mask > 0]
-    assert 4.5 - np.sqrt(3) - 1e-3 < d.min() and d.max() < 4.5 + np.sqrt(3)
+    R = ds.meta["framing"]["distance"]  # framed by fill: the distance it chose, recorded
+    assert 2.0 < R < 6.0 and ds.meta["settings"]["radius"] is None
+    centre = np.mean(ds.meta["bbox"], axis=0)
+    np.testing.assert_allclose([np.linalg.norm(c.origin - centre) for c in ds.cameras], R, rtol=1e-5)
+    assert R - np.sqrt(3) - 1e-3 < d.min() and d.max() < R + np.sqrt(3)
     n = ds.gt_stack("normal")[mask > 0]
     np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1, atol=1e-4)
     test = load_dataset(prim, "test")

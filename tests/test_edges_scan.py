@@ -111,10 +111,7 @@ def _reference_sweep(field, camera, r: "ScanResult", cfg: ScanConfig):
     A = np.zeros((h, w))
     ever = np.zeros((h, w), bool)
     sprev = np.zeros((h, w), bool)
-    covered = np.zeros((h, w), bool)
-    cand = np.zeros((h, w), bool)
-    final = np.zeros((h, w), bool)
-    depth = np.zeros((h, w))
+    occ = np.zeros((h, w, n), bool)
     for i in range(n):
         s_i = sig[..., i]
         if cfg.mode == "sigma":
@@ -124,9 +121,32 @@ def _reference_sweep(field, camera, r: "ScanResult", cfg: ScanConfig):
             S = np.where(ever, sprev & ((1 - np.exp(-s_i * ell)) > cfg.alpha_min * A), A > cfg.A_min)
         ever |= S
         sprev = S
+        occ[..., i] = S
+    # the depth-jump rule: jump threshold per pixel (world units) at its own first surface
+    big = 10 * n
+    first = np.where(occ.any(-1), occ.argmax(-1), big)
+    fp = np.linalg.norm(d - np.concatenate([d[:, 1:], d[:, -2:-1]], axis=1), axis=-1)  # right (last: left) ray
+    Fp = np.pad(first, 1, constant_values=big)
+    fn = [Fp[:-2, 1:-1], Fp[2:, 1:-1], Fp[1:-1, :-2], Fp[1:-1, 2:]]  # up, down, left, right
+    near = np.minimum.reduce(fn)
+    opp = np.where(fn[0] == near, fn[1], np.where(fn[1] == near, fn[0], np.where(fn[2] == near, fn[3], fn[2])))
+    slope = np.where(opp < big, np.abs(opp - first), np.inf) * r.step
+    t_first = r.t_range[0] + (first + 0.5) * r.step
+    if cfg.jump is None:
+        gap = np.full((h, w), np.inf)
+    else:
+        gap = np.maximum.reduce([cfg.jump * t_first * fp, np.full((h, w), cfg.jump_voxels * ell),
+                                 (cfg.jump_ratio or 0.0) * slope])
+    covered = np.zeros((h, w), bool)
+    cand = np.zeros((h, w), bool)
+    final = np.zeros((h, w), bool)
+    depth = np.zeros((h, w))
+    for i in range(n):
+        S = occ[..., i]
         P = np.pad(S, 1)
         touch = P[:-2, 1:-1] | P[2:, 1:-1] | P[1:-1, :-2] | P[1:-1, 2:]
         fin = cand & ~touch
+        fin |= cand & touch & S & (t[i] - depth > gap)  # met far in front of its own surface: kept
         final |= fin
         cand &= ~fin
         cand &= ~S  # covered while still touching: on the surface, dropped
@@ -281,6 +301,9 @@ def test_bad_arguments(sphere_field, cam):
         scan(sphere_field, cam, step=0.0)
     with pytest.raises(ValueError, match="n_slices"):
         scan(sphere_field, cam, n_slices=0)
+    for bad in (dict(jump=0.0), dict(jump=float("nan")), dict(jump_ratio=-1.0), dict(jump_voxels=float("inf"))):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            scan(sphere_field, cam, config=ScanConfig(**bad))
     with pytest.raises(ValueError, match="camera_or_sensor"):
         scan(sphere_field, "front")
 
@@ -297,3 +320,85 @@ def test_keywords_left_out_take_the_scan_config_defaults(sphere_field, cam):
     cfg = ScanConfig(mode="sigma", sigma_min=100.0)
     np.testing.assert_array_equal(scan(sphere_field, small, config=cfg).silhouette,
                                   scan(sphere_field, small, mode="sigma", sigma_min=100).silhouette)
+
+
+def test_empty_blocks_hold_no_density_above_the_level(sphere_field):
+    # a block the march jumps over must not contain a point whose trilinear σ reaches the level
+    import mitsuba as mi
+
+    from npr_mi.edges.scan import BLOCK_VOXELS, occupied_blocks
+
+    thr = 50.0
+    blocks = occupied_blocks(sphere_field, thr)
+    assert 0 < blocks.sum() < blocks.size
+    rng = np.random.default_rng(3)
+    p = rng.uniform(sphere_field.bbox_min, sphere_field.bbox_max, (200000, 3))
+    sig = np.asarray(sphere_field.eval_sigma(mi.Point3f(*(mi.Float(p[:, k].astype(np.float32)) for k in range(3)))))
+    vox = sphere_field.voxel_size * BLOCK_VOXELS
+    q = np.minimum(((p - sphere_field.bbox_min) / vox).astype(int), np.array(blocks.shape[::-1]) - 1)
+    inside_empty = ~blocks[q[:, 2], q[:, 1], q[:, 0]]
+    assert inside_empty.sum() > 1000 and (~inside_empty).sum() > 1000
+    assert sig[inside_empty].max() < thr
+    assert sig[~inside_empty].max() >= thr
+
+
+def _box_sdf(c, h):
+    c, h = np.asarray(c), np.asarray(h)
+
+    def sdf(p):
+        q = np.abs(p - c) - h
+        return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(-1), 0.0)
+    return sdf
+
+
+def _box_depth(camera, c, h):
+    """Exact ray/box entry distance per pixel (inf where missed)."""
+    o, d = camera.rays()
+    lo, hi = np.asarray(c) - h, np.asarray(c) + h
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = (lo - o) / d, (hi - o) / d
+    tn, tf = np.minimum(a, b).max(-1), np.maximum(a, b).min(-1)
+    return np.where((tf >= tn) & (tn > 0), tn, np.inf)
+
+
+def test_post_standing_on_a_plate_gives_its_contour_over_the_plate():
+    # a post on a plate, seen from above and nearly along its side faces: rays just inside the
+    # post's vertical silhouette edges run down along the faces into the plate, so the post
+    # still covers the slice where the plate behind it begins (the case the depth-jump rule keeps)
+    from scipy.ndimage import distance_transform_edt
+
+    plate, post = ((0.0, -0.3, 0.0), (0.7, 0.1, 0.7)), ((0.1, 0.2, 0.1), (0.15, 0.4, 0.15))
+    sp, sq = _box_sdf(*plate), _box_sdf(*post)
+    f = field_from_sdf(lambda p: np.minimum(sp(p), sq(p)), res=96, sigma_max=200.0, shell=0.25 * 2.0 / 96)
+    cam = Camera(look_at((0.15, 1.6, 3.6), target=(0.15, 0.0, 0.0)), 64, 64, np.radians(40.0))
+    t_plate, t_post = _box_depth(cam, *plate), _box_depth(cam, *post)
+    cover = np.isfinite(t_plate) | np.isfinite(t_post)
+    inside = distance_transform_edt(cover) > 2.5  # away from the union's outline
+    # the geometric contour: the post's two front vertical edges (both side faces face away)
+    ys = np.linspace(-0.2, 0.6, 400)
+    pts = np.concatenate([np.stack([np.full_like(ys, x), ys, np.full_like(ys, 0.25)], -1) for x in (-0.05, 0.25)])
+    uv, _ = cam.project(pts)
+    ij = np.floor(uv).astype(int)
+    edge = np.zeros((64, 64), bool)
+    edge[ij[:, 1], ij[:, 0]] = True
+    edge &= inside
+    assert edge.sum() >= 10
+    # pixels within 1.5 px of the post's image outline (on its outer side)
+    post_cov = np.isfinite(t_post)
+    rim = ~post_cov & (distance_transform_edt(~post_cov) <= 1.0)
+    near_rim = distance_transform_edt(~rim) <= 1.5
+
+    def recall(sil):
+        return (edge & (distance_transform_edt(~sil) <= 1.5)).sum() / edge.sum()
+
+    plain = scan(f, cam, config=ScanConfig(jump=None))
+    r = scan(f, cam)
+    assert recall(plain.silhouette) <= 0.5  # the plain rule drops most of it
+    assert recall(r.silhouette) >= 0.8
+    # every silhouette point inside the outline lies on the post's contour, on the plate behind it
+    inner = r.silhouette & inside
+    assert inner.sum() >= 8 and np.all(near_rim[inner])
+    assert np.all(r.depth[inner] < r.surface_depth[inner] - 0.1)
+    # and the kernels agree with the slice-by-slice sweep of the same rule
+    ref, ref_depth = _reference_sweep(f, cam, r, ScanConfig())
+    assert (r.silhouette ^ ref).sum() <= 2

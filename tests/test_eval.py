@@ -6,6 +6,7 @@ import pytest
 
 from npr_mi.cli import main
 from npr_mi.data import DatasetConfig
+from npr_mi.demo import DEMO_RADIUS
 from npr_mi.eval import evaluate
 from npr_mi.fit import fit, fit_data
 from npr_mi.fit.checkpoint import checkpoint_path
@@ -22,7 +23,9 @@ REPORT_KEYS = {"psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "depth_rel_er
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("evalds")
-    ds = sphere_dataset(root, DatasetConfig(views=8, test_views=2, res=32, spp=8))
+    # at the demo's framing, where the values below were measured (relative depth error scales
+    # with the inverse camera distance)
+    ds = sphere_dataset(root, DatasetConfig(views=8, test_views=2, res=32, spp=8, radius=DEMO_RADIUS))
     cfg = preset("fast", resolutions=(16, 32), iterations=(30, 30), batch_rays=2048)
     out = root / "fit.npz"
     res = fit(ds, out, config=cfg)

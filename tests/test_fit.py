@@ -164,6 +164,55 @@ def test_radiative_backprop_equals_plain_autodiff():
         np.testing.assert_allclose(g, ref[k], rtol=2e-3, atol=2e-4 * np.abs(ref[k]).max(), err_msg=k)
 
 
+def test_support_clipped_march_equals_full_chord():
+    """Marching only the samples inside the support gives the full chord's values bit for bit
+    and the same gradient on every texel that may hold density."""
+    from npr_mi.field.occupancy import sample_support
+
+    res = 16
+    sigma = _sphere_sigma(res, 30.0)
+    sigma[sigma < 1.0] = 0.0  # empty outside a ball: the support is a strict subset of the box
+    model, params = _grad_model(sigma, res=res, specular=True)
+    integ = mi.load_dict({"type": "field_fit", "step_scale": 0.5, "normal_weight": 1.0})
+    integ.model = model
+    rng = np.random.default_rng(5)
+    o_np = rng.normal(size=(256, 3))
+    o_np = 3.0 * o_np / np.linalg.norm(o_np, axis=1, keepdims=True)
+    d_np = rng.uniform(-1.0, 1.0, size=(256, 3)) - o_np  # aimed anywhere in the box
+    d_np /= np.linalg.norm(d_np, axis=1, keepdims=True)
+    f = lambda a: mi.Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
+    o = mi.Point3f(*[f(o_np[:, i]) for i in range(3)])
+    d = mi.Vector3f(*[f(d_np[:, i]) for i in range(3)])
+    jit = f(rng.random(256))
+    texels = sigma > 0
+    support = sample_support(texels)
+    assert 0.05 < support.mean() < 0.9 and not np.array_equal(support, texels)
+    out = {}
+    for name, mask in (("full", None), ("support", support)):
+        integ.set_support(mask)
+        with dr.suspend_grad():
+            kr = integ.sample_range(o, d, jit)
+            L, A = integ.march(dr.ADMode.Primal, o, d, jit, k_range=kr)
+        integ.march(dr.ADMode.Backward, o, d, jit, δL=mi.Color3f(0.3, -0.2, 0.5), δA=mi.Float(0.7),
+                    L_total=L, A_total=A, δN=mi.Float(1.0), k_range=kr)
+        out[name] = (np.array(L), np.array(A), np.array(kr[1] - kr[0]),
+                     {k: np.array(dr.grad(v)).reshape(res, res, res, -1) for k, v in params.items()})
+        for v in params.values():
+            dr.clear_grad(v)
+        model.set_params(params)
+    (Lf, Af, nf, gf), (Ls, As, ns, gs) = out["full"], out["support"]
+    assert np.array_equal(Lf, Ls) and np.array_equal(Af, As)
+    assert 0.1 < (As > 0.5).mean() < 0.9  # rays hit and miss the ball
+    assert np.maximum(ns, 0).sum() < 0.8 * nf.sum()  # fewer samples marched
+    for k in gf:
+        assert np.abs(gf[k]).max() > 1e-4, k
+        where = texels if k == "sigma" else support
+        np.testing.assert_allclose(gs[k][where], gf[k][where], rtol=1e-5,
+                                   atol=1e-6 * np.abs(gf[k]).max(), err_msg=k)
+    with pytest.raises(ValueError, match="mask"):
+        integ.set_support(np.ones((4, 4), bool))
+
+
 def test_extreme_sigma_gives_finite_values_and_gradients():
     rng = np.random.default_rng(0)
     vals = np.array([0.0, 1e-8, 1e4, 1e8, np.nan, np.inf, -np.inf], np.float32)

@@ -80,6 +80,31 @@ def test_opacity_entropy_value_and_gradient():
     assert losses.opacity_entropy(_f([0.5]))[0] == pytest.approx(np.log(2), rel=1e-6)
 
 
+def test_total_variation_over_pairs_touching_a_mask_equals_the_whole_grid():
+    """Where the grid is zero outside the mask, the pair-restricted TV has the whole grid's
+    value and gradient; pairs of two voxels outside the mask are left out."""
+    rng = np.random.default_rng(4)
+    mask = np.zeros((6, 7, 5), bool)
+    mask[1:4, 2:6, 1:3] = True
+    g = np.where(mask[..., None], rng.normal(size=(6, 7, 5, 2)), 0.0).astype(np.float32)
+    vals, grads = [], []
+    for pairs in (None, losses.tv_pairs(mask)):
+        t = mi.TensorXf(np.ascontiguousarray(g))
+        dr.enable_grad(t)
+        v = losses.total_variation(t, pairs)
+        dr.backward(v)
+        vals.append(float(v[0]))
+        grads.append(np.array(dr.grad(t)).reshape(g.shape))
+    assert vals[0] > 0.1
+    assert vals[1] == pytest.approx(vals[0], rel=1e-5)
+    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-5, atol=1e-7)
+    # a grid that is not zero outside the mask: the pairs outside it are not counted
+    t = mi.TensorXf(np.ascontiguousarray(g + np.where(mask[..., None], 0.0, rng.normal(size=g.shape)).astype(np.float32)))
+    assert float(losses.total_variation(t, losses.tv_pairs(mask))[0]) < float(losses.total_variation(t)[0])
+    with pytest.raises(ValueError, match="pairs"):
+        losses.total_variation(mi.TensorXf(np.zeros((4, 4, 4, 1), np.float32)), losses.tv_pairs(mask))
+
+
 def test_total_variation_value_and_gradient():
     x = RNG.normal(size=(3, 4, 5, 2))
 

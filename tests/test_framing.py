@@ -56,9 +56,46 @@ def test_scaled_offset_scene_is_framed_like_the_normalised_one(tmp_path):
             np.testing.assert_allclose(gb["depth"][m], scale * gu["depth"][m], rtol=2e-3)
 
 
-def test_default_framing_of_a_normalised_scene_is_unchanged():
-    # the shipped scenes are normalised to [-1, 1]³ around the origin: cameras at 4.5 units
-    cfg = DatasetConfig(views=5, test_views=3, res=16)
+def test_fill_framing_makes_the_object_cover_the_asked_share(tmp_path):
+    # without --radius the distance comes from the geometry: the median mask extent is the fill
+    scale, offset = 7.0, np.array([-3.0, 12.0, 4.0])
+    for fill in (0.7, 0.5):
+        cfg = DatasetConfig(views=8, test_views=4, res=64, spp=1, fill=fill)
+        out = make_dataset(_spot_xml(tmp_path / f"s{fill}.xml", scale, offset), tmp_path / f"s{fill}", cfg,
+                           lines=False)
+        meta = json.loads((out / "meta.json").read_text())
+        assert meta["settings"]["radius"] is None and meta["framing"]["fill_median"] == pytest.approx(fill, abs=0.01)
+        centre, size = frame_box(*meta["bbox"])
+        ext = []
+        for split in ("train", "test"):
+            ds = load_dataset(out, split)
+            for cam, g in zip(ds.cameras, ds.gt):
+                assert np.linalg.norm(cam.origin - centre) == pytest.approx(meta["framing"]["distance"], rel=1e-6)
+                m = g["mask"] > 0.5
+                assert not (m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()), (fill, split)
+                ext.append(max(_extent(g["mask"])))
+        # masks measured in pixels agree with the geometric fill within a pixel or two of 64
+        assert np.median(ext) == pytest.approx(fill, abs=0.04), (fill, np.median(ext))
+        assert meta["framing"]["radius"] * size == pytest.approx(meta["framing"]["distance"])
+    # the same scene in other units and place gets the same distance in half-extents
+    big_r = json.loads((tmp_path / "s0.5" / "meta.json").read_text())["framing"]["radius"]
+    from npr_mi.data.framing import framing_distance, scene_points
+    from npr_mi.data.groundtruth import load_scene
+
+    sc = load_scene(_spot_xml(tmp_path / "u.xml"))
+    _, _, r_unit = DatasetConfig(views=8, test_views=4, res=64, fill=0.5).frame(sc.bbox(), scene_points(sc))
+    assert r_unit == pytest.approx(big_r, rel=1e-4)
+    with pytest.raises(ValueError, match="fill"):
+        framing_distance(np.ones((3, 3)), [np.eye(3)], np.zeros(3), 0.8, fill=1.2)
+    with pytest.raises(ValueError, match="--fill"):
+        DatasetConfig(fill=0.99).validate()
+
+
+def test_fixed_radius_framing_of_a_normalised_scene_is_unchanged():
+    # --radius R: cameras at R half-extents (the demo's framing: DEMO_RADIUS = 4.5)
+    from npr_mi.demo import DEMO_RADIUS
+
+    cfg = DatasetConfig(views=5, test_views=3, res=16, radius=DEMO_RADIUS)
     for split in ("train", "test"):
         for a, b in zip(cfg.cameras(split), cfg.cameras(split, bbox=[[-0.5, -1, -1], [0.5, 1, 1]])):
             np.testing.assert_allclose(a.c2w, b.c2w)

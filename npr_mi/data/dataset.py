@@ -60,7 +60,7 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -118,10 +118,15 @@ class DatasetConfig:
         Seeds the camera placement and the renders (>= 0).
     max_depth : int
         Path length of the path tracer (3: direct light and one indirect bounce).
-    radius : float
+    radius : float or None
         Camera distance from the centre of the scene's box, in half-extents of the box
         (half its largest extent): the cameras frame a scene of any units and offset as
         they frame one normalised to [-1, 1]³ (where it is the distance in world units).
+        None (the default): the distance at which the object fills ``fill`` of the
+        pictures (:func:`~npr_mi.data.framing.framing_distance`).
+    fill : float
+        With ``radius=None``: median share of the picture (the larger of width and
+        height) the object covers, in (0, 0.95); no view cuts the object.
     fov_deg : float
         Horizontal field of view in degrees.
     elevation_deg : float
@@ -136,10 +141,11 @@ class DatasetConfig:
     spp: int = 128
     seed: int = 0
     max_depth: int = 3
-    radius: float = 4.5
+    radius: float | None = None
     fov_deg: float = 45.0
     elevation_deg: float = 20.0
     crease_deg: float = 30.0
+    fill: float = 0.7
 
     def validate(self) -> "DatasetConfig":
         """Raise ``ValueError`` naming the first invalid field (as its ``--option``)."""
@@ -152,10 +158,16 @@ class DatasetConfig:
                     raise ValueError(f"{opt}: expected an integer, got {v!r}")
                 if v < lows[f.name]:
                     raise ValueError(f"{opt}: must be >= {lows[f.name]}, got {v}")
+            elif f.name == "radius" and v is None:
+                continue
+            elif isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise ValueError(f"{opt}: expected a number, got {v!r}")
             elif not np.isfinite(float(v)):
                 raise ValueError(f"{opt}: must be finite, got {v}")
-        if self.radius <= 0:
+        if self.radius is not None and self.radius <= 0:
             raise ValueError(f"--radius: must be > 0, got {self.radius}")
+        if not 0 < self.fill < 0.95:
+            raise ValueError(f"--fill: must lie in (0, 0.95), got {self.fill}")
         if not 0 < self.fov_deg < 180:
             raise ValueError(f"--fov-deg: must lie in (0, 180), got {self.fov_deg}")
         if not 0 <= self.crease_deg < 180:
@@ -169,16 +181,40 @@ class DatasetConfig:
                              f"(a view traces res² x spp <= {MAX_SAMPLES} samples in one pass), got {self.spp}")
         return self
 
-    def cameras(self, split: str, bbox=None) -> list[Camera]:
-        """The cameras of ``split`` ('train' or 'test') around the scene box ``bbox``
-        (``[[min xyz], [max xyz]]`` or a Mitsuba bounding box; default [-1, 1]³)."""
-        fov = np.radians(self.fov_deg)
+    def frame(self, bbox=None, points=None) -> tuple[np.ndarray, float, float]:
+        """Centre of the scene box, its size (half its largest extent) and the camera
+        radius in half-extents (``radius``, or the one that makes the object fill
+        ``fill`` of the pictures; ``points`` on its surface, default the box corners)."""
         if bbox is None:
-            centre, size = np.zeros(3), 1.0
+            lo, hi = -np.ones(3), np.ones(3)
         else:
             lo, hi = (bbox.min, bbox.max) if hasattr(bbox, "min") else bbox
-            centre, size = frame_box(np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64))
-        radius = self.radius * size
+            lo, hi = np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)
+        centre, size = frame_box(lo, hi)
+        if self.radius is not None:
+            return centre, size, float(self.radius)
+        from .framing import framing_distance
+
+        if points is None:
+            points = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        fov = np.radians(self.fov_deg)
+        rot = [c.c2w[:3, :3] for c in self._placed(centre, size, fov)]
+        return centre, size, framing_distance(points, rot, centre, fov, fill=self.fill) / size
+
+    def _placed(self, centre, size, fov, radius=1.0):
+        train = sphere_cameras(self.views, radius * size, fov, self.res, seed=self.seed, target=centre)
+        test = orbit_cameras(self.test_views, radius * size, fov, self.res, elevation_deg=self.elevation_deg,
+                             target=centre)
+        return train + test
+
+    def cameras(self, split: str, bbox=None, points=None) -> list[Camera]:
+        """The cameras of ``split`` ('train' or 'test') around the scene box ``bbox``
+        (``[[min xyz], [max xyz]]`` or a Mitsuba bounding box; default [-1, 1]³), at
+        the distance of :meth:`frame` (``points``: the object's surface points for
+        ``radius=None``)."""
+        fov = np.radians(self.fov_deg)
+        centre, size, r = self.frame(bbox, points)
+        radius = r * size
         if split == "train":
             return sphere_cameras(self.views, radius, fov, self.res, seed=self.seed, target=centre)
         if split == "test":
@@ -373,7 +409,13 @@ def _render_dataset(scene_path: Path, tmp: Path, config: DatasetConfig, lines: b
     write_lights(tmp / "lights.json", lights)
     renderer = ViewRenderer(scene, spp=config.spp, max_depth=config.max_depth)
 
-    cams = {s: config.cameras(s, bbox=scene.bbox()) for s in SPLITS}
+    from .framing import scene_points, view_fill
+
+    points = scene_points(scene)
+    _, size, radius = config.frame(scene.bbox(), points)
+    framed = replace(config, radius=radius)
+    cams = {s: framed.cameras(s, bbox=scene.bbox()) for s in SPLITS}
+    fills = np.array([view_fill(points, c) for s in SPLITS for c in cams[s]])
     bar = progress(total=sum(len(c) for c in cams.values()), desc=f"dataset {scene_path.stem}", unit="view")
     for split in SPLITS:
         (tmp / split).mkdir()
@@ -409,6 +451,9 @@ def _render_dataset(scene_path: Path, tmp: Path, config: DatasetConfig, lines: b
         "materials": [{k: v for k, v in m.items() if k != "index"} for m in materials],
         "background": "transparent",
         "settings": asdict(config),
+        "framing": {"radius": radius, "distance": radius * size, "fill_median": float(np.median(fills[:, 0])),
+                    "fill_range": [float(fills[:, 0].min()), float(fills[:, 0].max())],
+                    "reach_max": float(fills[:, 1].max())},
         "integrator": {"type": "path", "max_depth": config.max_depth, "hide_emitters": True,
                        "rfilter": "box", "sampler": renderer.sampler, "spp_used": renderer.spp_used},
         "splits": {s: len(cams[s]) for s in SPLITS},

@@ -91,11 +91,18 @@ def dataset_sheet(datasets, path, views_per_split: int = 2, title: str | None = 
                 ax.set_title(name, fontsize=10)
             if c == 0:
                 ax.set_ylabel(label, fontsize=9)
+    return save_sheet(fig, path, title, fontsize=11)
+
+
+def save_sheet(fig, path, title: str | None = None, fontsize: int = 10, dpi: int = 100) -> Path:
+    """Title, lay out and write a matplotlib figure as a PNG (atomically), then close it."""
+    import matplotlib.pyplot as plt
+
     if title:
-        fig.suptitle(title, fontsize=11)
+        fig.suptitle(title, fontsize=fontsize)
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
+        fig.savefig(tmp, dpi=dpi, format="png")
     plt.close(fig)
     return path

@@ -69,9 +69,11 @@ def over(image, intensity, color=(0.0, 0.0, 0.0), opacity: float = 1.0) -> np.nd
     c = _color(color, "color")
     k = np.clip(np.nan_to_num(i, nan=0.0), 0.0, 1.0) * _opacity(opacity, "opacity")
     out = x.copy()
-    out[..., :3] = x[..., :3] * (1.0 - k[..., None]) + c * k[..., None]
+    on = k > 0  # lines are sparse: only their pixels change (elsewhere the formula gives x itself)
+    kk = k[on][:, None]
+    out[on, :3] = x[on, :3] * (1.0 - kk) + c * kk
     if x.shape[-1] == 4:
-        out[..., 3] = np.maximum(x[..., 3], k)
+        out[on, 3] = np.maximum(x[on, 3], k[on])
     return out
 
 

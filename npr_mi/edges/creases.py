@@ -1,5 +1,8 @@
 """Crease lines from the field itself: the dihedral angle of its normals across the visible surface.
 
+(Above 400 lines on purpose: the definition, its parameters, the one response kernel and the
+line extraction it feeds are read together.)
+
 For every pixel whose ray meets the object, the visible surface point is ``p = o + t·d`` (``t`` the
 view's depth map, the distance along the ray).  The field's normal ``n₀`` at ``p`` defines a
 tangent plane.  For ``K`` screen directions ``s_k`` (0°, 45°, 90°, 135° by default) the tangent
@@ -44,7 +47,12 @@ concave curve between them is a valley of the field but no crease of either mesh
 
 Everything the angle needs is computed in one Dr.Jit kernel whose camera, offset and depth map
 enter as opaque data (no recompilation for a new view, offset or threshold; ``crease_angle`` and
-the thresholds act on the angle map afterwards, in numpy).
+the thresholds act on the angle map afterwards, in numpy).  The kernel is a frozen function
+(:func:`drjit.freeze`, kept per field and normal source), so a new view replays it without
+tracing; it runs one lane per object pixel only.  With ``normals="both"``, :func:`field_creases`
+called with ``full_angle=False`` (as the line drawing does) measures σ's angle only where the
+grid's exceeds ``low · crease_angle``: the same lines, most pixels' second kernel skipped.  The
+line extraction works on the object's bounding box.
 """
 from __future__ import annotations
 
@@ -200,23 +208,59 @@ class CreaseResult:
 
 
 # ----------------------------------------------------------------------------- kernel ---
-def _response_kernel(field, camera, depth_flat, h, mode, dirs, along=1):
-    """Dr.Jit: per-pixel (angle θ in radians, best direction index, signed divergence)."""
-    from npr_mi.field.march import camera_rays
+def _response_kernel(field, camera, depth_flat, h, mode, dirs, along=1, pixels=None):
+    """Dr.Jit: per-pixel (angle θ in radians, best direction index, signed divergence).
 
-    o, d, _ = camera_rays(camera)
-    n = dr.width(d)
+    ``pixels`` (numpy flat indices): one lane per listed pixel only (the others are background
+    or need no response); default every pixel.  The kernel is a frozen function
+    (:func:`drjit.freeze`) kept per field and normal source: the camera, ``h`` and the depth map
+    are its inputs, so a new view is a replay (no tracing, no compilation).
+    """
     t = upload(depth_flat, mi.Float)
-    h = dr.opaque(mi.Float, h)
-    tol = h * 3.0
-    R = camera.c2w[:3, :3]
+    pix = upload(np.arange(t.__len__(), dtype=np.uint32) if pixels is None else pixels, mi.UInt32, np.uint32)
     op = lambda x: dr.opaque(mi.Float, float(x))  # noqa: E731
-    right = mi.Vector3f(op(R[0, 0]), op(R[1, 0]), op(R[2, 0]))
-    up = mi.Vector3f(op(R[0, 1]), op(R[1, 1]), op(R[2, 1]))
-    back = mi.Vector3f(op(R[0, 2]), op(R[1, 2]), op(R[2, 2]))
-    fx, fy, cx, cy = op(camera.focal), op(camera.fy), op(camera.cx), op(camera.cy)
-    W, H = camera.width, camera.height
-    Wu, Wf, Hf = dr.opaque(mi.UInt32, W), op(W), op(H)
+    R = camera.c2w[:3, :3]
+    c = camera.origin
+    cam = (mi.Point3f(op(c[0]), op(c[1]), op(c[2])),
+           mi.Vector3f(op(R[0, 0]), op(R[1, 0]), op(R[2, 0])), mi.Vector3f(op(R[0, 1]), op(R[1, 1]), op(R[2, 1])),
+           mi.Vector3f(op(R[0, 2]), op(R[1, 2]), op(R[2, 2])),
+           op(camera.focal), op(camera.fy), op(camera.cx), op(camera.cy), op(1.0 / camera.focal),
+           op(1.0 / camera.fy), dr.opaque(mi.UInt32, camera.width), op(camera.width), op(camera.height), op(h))
+    fn, texs = _frozen_response(field, mode, tuple(dirs), int(along))
+    return fn(t, pix, cam, texs)
+
+
+_FROZEN: dict = {}
+_FROZEN_SIZE = 6
+
+
+def _frozen_response(field, mode, dirs, along):
+    """The frozen response kernel of ``field`` for one normal source (kept for a few fields)."""
+    texs = tuple(x for x in (field.texture(g) for g in ("sigma", "normal")) if x is not None)
+    key = (mi.variant(), id(field), mode, dirs, along) + tuple(id(x) for x in texs)
+    hit = _FROZEN.get(key)
+    if hit is None:
+        def fn(t, pix, cam, texs):  # the field's textures are inputs (their data is read)
+            return _response_trace(field, t, pix, cam, mode, dirs, along)
+
+        while len(_FROZEN) >= _FROZEN_SIZE:
+            _FROZEN.pop(next(iter(_FROZEN)))
+        hit = _FROZEN[key] = (dr.freeze(fn), texs)  # the textures are held: their ids stay theirs
+    return hit
+
+
+def _response_trace(field, t, pix, cam, mode, dirs, along):
+    """The response of the pixels ``pix`` (see :func:`_response_kernel`), traced."""
+    org, right, up, back, fx, fy, cx, cy, ifx, ify, Wu, Wf, Hf, h = cam
+    # the rays of npr_mi.field.march.camera_rays, for the listed pixels
+    row = pix // Wu
+    col = pix - row * Wu
+    xr = (mi.Float(col) + 0.5 - cx) * ifx
+    yr = (cy - mi.Float(row) - 0.5) * ify
+    d = dr.normalize(mi.Vector3f(*(right[i] * xr + up[i] * yr - back[i] for i in range(3))))
+    o = org + dr.zeros_like(d)
+    t_p = dr.gather(mi.Float, t, pix)
+    tol = h * 3.0
 
     def depth_at(x, y):
         """Depth map at continuous pixel positions: bilinear, with the spread of its 4 taps."""
@@ -249,18 +293,18 @@ def _response_kernel(field, camera, depth_flat, h, mode, dirs, along=1):
         return o + dq * tq, ok
 
     spread = [0.0] if along == 1 else [(j / (along - 1) - 0.5) for j in range(along)]
-    fg = t > 0.0
-    p = o + d * t
+    fg = t_p > 0.0
+    p = o + d * t_p
     n0, ok0 = eval_normal_valid(field, p, -d, fg, mode)
     n0 = face_forward(n0, d)
     dn = dr.dot(d, n0)
     dn = dr.select(dn < 0.0, dr.minimum(dn, -0.05), dr.maximum(dn, 0.05))  # grazing: bounded lift
-    best = dr.zeros(mi.Float, n)
-    best_k = dr.zeros(mi.UInt32, n)
-    best_s = dr.zeros(mi.Float, n)
+    zero = dr.zeros_like(t_p)  # (no width literal: the frozen kernel replays at any width)
+    best, best_k, best_s = zero, mi.UInt32(zero), zero
+
     def side(c):
         """Mean normal on one side: ``along`` samples spread along the crease around ``c``."""
-        acc, ok = mi.Vector3f(0.0), dr.full(mi.Bool, True, n)
+        acc, ok = mi.Vector3f(0.0), fg | ~fg
         for j in range(along):
             q, ok_s = on_surface(c + u * (h * spread[j]))
             nq, ok_n = eval_normal_valid(field, q, n0, fg & ok_s, mode)
@@ -281,7 +325,6 @@ def _response_kernel(field, camera, depth_flat, h, mode, dirs, along=1):
         best = dr.select(take, ang, best)
         best_k = dr.select(take, mi.UInt32(k), best_k)
         best_s = dr.select(take, dr.dot(n_p - n_m, v), best_s)
-    dr.eval(best, best_k, best_s)
     return best, best_k, best_s
 
 
@@ -331,14 +374,24 @@ def crease_response(field, camera, depth, offset: float = 1.0, directions: int =
         raise ValueError(f"along: must be an integer in 1..5, got {along!r}")
     mode = resolve_mode(field, normals)
     dep = np.where(np.isfinite(dep) & (dep > 0), dep, 0.0).astype(np.float32)
-    h = off * float(np.min(field.voxel_size))
-    ang, k, s = _response_kernel(field, camera, dep.ravel(), h, mode, _DIRS[directions], int(along))
-    shape = dep.shape
-    angle = np.degrees(np.asarray(ang.numpy(), np.float64)).astype(np.float32).reshape(shape)
-    direction = np.asarray(k.numpy(), np.uint8).reshape(shape)
-    div = np.nan_to_num(np.asarray(s.numpy(), np.float32)).reshape(shape)
+    pixels = np.flatnonzero(dep.ravel() > 0)
+    angle = np.zeros(dep.size, np.float32)
+    direction = np.zeros(dep.size, np.uint8)
+    div = np.zeros(dep.size, np.float32)
+    a, k, s = _response_at(field, camera, dep, off, mode, directions, along, pixels)
+    angle[pixels], direction[pixels], div[pixels] = a, k, s
+    return angle.reshape(dep.shape), direction.reshape(dep.shape), div.reshape(dep.shape)
+
+
+def _response_at(field, camera, dep, offset, mode, directions, along, pixels):
+    """:func:`crease_response` (degrees, direction, divergence) at the flat ``pixels`` only (numpy)."""
+    if pixels.size == 0:
+        return np.zeros(0, np.float32), np.zeros(0, np.uint8), np.zeros(0, np.float32)
+    h = float(offset) * float(np.min(field.voxel_size))
+    ang, k, s = _response_kernel(field, camera, dep.ravel(), h, mode, _DIRS[directions], int(along), pixels)
+    angle = np.degrees(np.asarray(ang.numpy(), np.float64)).astype(np.float32)
     angle = np.where(np.isfinite(angle), angle, 0.0).astype(np.float32)
-    return angle, direction, div
+    return angle, np.asarray(k.numpy(), np.uint8), np.nan_to_num(np.asarray(s.numpy(), np.float32))
 
 
 # ----------------------------------------------------------------------------- lines ---
@@ -383,17 +436,31 @@ def crease_lines(angle, direction, mask, crease_angle: float = 30.0, low: float 
     -------
     (H, W) bool
     """
-    from scipy import ndimage
-    from skimage.morphology import thin
-
     cfg = CreaseConfig(crease_angle=crease_angle, low=low, directions=directions,
                        outline_margin=outline_margin, min_pixels=min_pixels).validate()
     a = np.nan_to_num(np.asarray(angle, np.float32))
     m = np.asarray(mask, bool)
     if a.shape != m.shape or np.shape(direction) != m.shape:
         raise ValueError(f"angle/direction/mask: shapes differ ({a.shape}, {np.shape(direction)}, {m.shape})")
+    if depth is not None and np.shape(depth) != m.shape:
+        raise ValueError(f"depth: shape {np.shape(depth)} does not match the mask {m.shape}")
     if not m.any():
         return np.zeros(m.shape, bool)
+    # every step is local (within outline_margin + 2 pixels): work on the object's bounding box
+    ys, xs = np.nonzero(m)
+    pad = cfg.outline_margin + 3
+    sl = (slice(max(ys.min() - pad, 0), ys.max() + pad + 1), slice(max(xs.min() - pad, 0), xs.max() + pad + 1))
+    out = np.zeros(m.shape, bool)
+    out[sl] = _lines_in(a[sl], np.asarray(direction)[sl], m[sl], cfg,
+                        None if depth is None else np.asarray(depth)[sl])
+    return out
+
+
+def _lines_in(a, direction, m, cfg, depth):
+    """:func:`crease_lines` on a window holding the whole object (and a margin of background)."""
+    from scipy import ndimage
+    from skimage.morphology import thin
+
     a = np.where(m, a, 0.0)
     cand = _nms(a, np.asarray(direction), _DIRS[cfg.directions]) & m
     weak = cand & (a > cfg.low * cfg.crease_angle)
@@ -433,7 +500,8 @@ def crease_lines(angle, direction, mask, crease_angle: float = 30.0, low: float 
     return lines
 
 
-def field_creases(field, camera, depth, mask=None, config: CreaseConfig | None = None, **overrides) -> CreaseResult:
+def field_creases(field, camera, depth, mask=None, config: CreaseConfig | None = None, full_angle: bool = True,
+                  **overrides) -> CreaseResult:
     """Crease lines of a field seen from a camera, from the dihedral angle of its normals.
 
     Parameters
@@ -449,6 +517,11 @@ def field_creases(field, camera, depth, mask=None, config: CreaseConfig | None =
         Object coverage (e.g. opacity > 0.5); default ``depth > 0``.
     config : CreaseConfig, optional
         Parameters; keyword ``overrides`` (``crease_angle=...``, ``offset=...``) replace its fields.
+    full_angle : bool
+        True: ``angle`` is the response everywhere.  False (the same lines, faster): with
+        ``normals="both"`` σ's angle is measured only where the grid's exceeds
+        ``low · crease_angle`` — elsewhere no line pixel can arise and ``angle`` holds the grid's
+        angle, an upper bound of the response below the threshold.
 
     Returns
     -------
@@ -475,8 +548,15 @@ def field_creases(field, camera, depth, mask=None, config: CreaseConfig | None =
     dm = np.where(m, dep, 0.0)
     if cfg.normals == "both" and field.has("normal"):
         angle, direction, div = crease_response(field, camera, dm, cfg.offset, cfg.directions, "grid", cfg.along)
-        a_sig, _, _ = crease_response(field, camera, dm, cfg.offset_sigma, cfg.directions, "cubic", cfg.along)
-        angle = np.minimum(angle, a_sig)
+        if full_angle:
+            a_sig, _, _ = crease_response(field, camera, dm, cfg.offset_sigma, cfg.directions, "cubic", cfg.along)
+            angle = np.minimum(angle, a_sig)
+        else:  # σ's angle only where the grid's could still make a line pixel
+            flat = angle.reshape(-1)
+            pix = np.flatnonzero(flat > cfg.low * cfg.crease_angle)
+            a_sig, _, _ = _response_at(field, camera, dm.astype(np.float32), cfg.offset_sigma, "cubic",
+                                       cfg.directions, cfg.along, pix)
+            flat[pix] = np.minimum(flat[pix], a_sig)
     else:
         nm = "cubic" if cfg.normals == "both" else cfg.normals
         angle, direction, div = crease_response(field, camera, dm, cfg.offset, cfg.directions, nm, cfg.along)

@@ -29,7 +29,7 @@ def _mask_of(aovs, depth):
 def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "none",
                    line_weight=(1.0, 1.0), line_style: str = "euclidean", aovs: dict | None = None,
                    scan_config: ScanConfig | None = None, crease_weight=None,
-                   crease_config: CreaseConfig | None = None) -> dict:
+                   crease_config: CreaseConfig | None = None, ridge_valley: bool = True) -> dict:
     """Silhouette and crease strokes of one view.
 
     Parameters
@@ -56,6 +56,8 @@ def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "n
         Widths of crease lines; default ``line_weight``.
     crease_config : CreaseConfig, optional
         Parameters of the ``volume`` crease detector (``crease_angle``, ``offset``, ...).
+    ridge_valley : bool
+        Also make the ``ridge`` and ``valley`` strokes (False: leave them ``None``).
 
     Returns
     -------
@@ -118,7 +120,7 @@ def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "n
     crease_lines = None
     crease_kind = None
     if creases == "volume":
-        cr = field_creases(field, camera, depth, _mask_of(aovs, depth), config=crease_config)
+        cr = field_creases(field, camera, depth, _mask_of(aovs, depth), config=crease_config, full_angle=False)
         crease_lines, crease_kind = cr.lines, cr.kind
         if sil is not None:
             crease_lines &= ~sil
@@ -134,7 +136,7 @@ def lines_for_view(field, camera, edges: str = "scan-opacity", creases: str = "n
         out["silhouette"] = strokes(sil, sil_depth, a, b, d_rng, line_style)
     if crease_lines is not None:
         out["crease"] = strokes(crease_lines, depth, ca, cb, d_rng, line_style)
-    if crease_kind is not None:
+    if crease_kind is not None and ridge_valley:
         for name, k in (("ridge", 1), ("valley", -1)):
             out[name] = strokes(crease_lines & (crease_kind == k), depth, ca, cb, d_rng, line_style)
     return out
@@ -232,7 +234,8 @@ def draw_lines(image, style: str, camera, aovs: dict | None, field, config: Line
         out = lines_for_view(field, camera, config.edges, config.creases, config.line_weight,
                              config.line_style, aovs=aovs,
                              scan_config=ScanConfig(**config.scan) if config.scan else None,
-                             crease_config=CreaseConfig(**config.crease) if config.crease else None)
+                             crease_config=CreaseConfig(**config.crease) if config.crease else None,
+                             ridge_valley=False)
         sil, cr = out["silhouette"], out["crease"]
     else:
         sil = cr = None

@@ -91,3 +91,29 @@ def occupied_fraction(occupancy: np.ndarray) -> float:
     """Fraction of occupied cells."""
     occ = np.asarray(occupancy, dtype=bool)
     return float(occ.mean()) if occ.size else 0.0
+
+
+def sample_support(texels: np.ndarray) -> np.ndarray:
+    """Cells of a grid where a trilinear lookup can read one of the marked ``texels``.
+
+    A point in cell ``j`` (cells tile the box, one per texel) interpolates texels
+    ``j − 1 … j + 1`` along each axis (clamped at the border), so the support is the
+    texel mask dilated by one cell (3×3×3).  Where the result is False, a grid that is
+    zero outside ``texels`` reads exactly 0.
+
+    Parameters
+    ----------
+    texels : (Z, Y, X) array
+        Non-zero where a texel may hold a non-zero value.
+
+    Returns
+    -------
+    (Z, Y, X) bool array
+    """
+    m = np.asarray(texels)
+    if m.ndim != 3:
+        raise ValueError(f"texels: expected a (Z, Y, X) grid, got shape {m.shape}")
+    m = m.astype(bool)
+    if not m.any():
+        return m
+    return ndimage.binary_dilation(m, structure=np.ones((3, 3, 3), bool))

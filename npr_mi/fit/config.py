@@ -17,7 +17,7 @@ import json
 from dataclasses import dataclass, field as dc_field
 
 #: Preset names, in the column order of :data:`PRESET_TABLE`.
-PRESETS = ("fast", "default", "quality")
+PRESETS = ("fast", "default", "quality", "baseline", "baseline-fast")
 
 
 @dataclass
@@ -279,46 +279,47 @@ _FIELD_TYPES = {
 
 # ------------------------------------------------------------------ presets ---
 #: Every preset as a complete config: one row per FitConfig field, one column per preset
-#: (``fast``, ``default``, ``quality``).  ``weights`` rows are LossWeights fields.
+#: (``fast``, ``default``, ``quality``, ``baseline``, ``baseline-fast``).  ``weights`` rows are
+#: LossWeights fields.
 PRESET_TABLE = {
-    # field                 fast            default            quality
-    "resolutions":          ((32, 64),      (32, 64, 128),     (32, 64, 128)),
-    "iterations":           ((150, 150),    (200, 250, 250),   (300, 400, 600)),
-    "batch_rays":           (4096,          8192,              16384),
-    "lr_sigma":             (4.0,           4.0,               4.0),
-    "lr_albedo":            (0.02,          0.02,              0.02),
-    "lr_roughness":         (0.02,          0.02,              0.02),
-    "lr_light":             (0.02,          0.02,              0.02),
-    "lr_decay_per_stage":   (0.5,           0.5,               0.5),
-    "step_scale":           (0.75,          0.75,              0.75),
-    "sigma_init":           (40.0,          40.0,              40.0),
-    "hull_threshold":       (0.5,           0.5,               0.5),
-    "hull_carve":           (True,          True,              True),
-    "normal_grid_blur":     (0.75,          0.75,              0.75),
-    "normal_sigma_sat":     (20.0,          20.0,              20.0),
-    "refine_iterations":    (0,             60,                150),
-    "lr_normal":            (0.0,           0.0,               0.0),
-    "specular":             (True,          True,              True),
-    "fixed_f0":             (0.04,          0.04,              0.04),
-    "light_grid_res":       (128,           128,               128),
-    "shadow_refresh":       (100,           100,               100),
-    "ambient_occlusion":    (False,         False,             False),
-    "background":           ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0)),
-    "sh_degree":            (2,             2,                 2),
-    "fit_sun":              (True,          True,              True),
-    "light_init":           ("data",        "data",            "data"),
-    "tv_every":             (1,             4,                 4),
-    "frozen":               ((),            (),                ()),
-    "weights.photometric":  (1.0,           1.0,               1.0),
-    "weights.alpha":        (1.0,           1.0,               1.0),
-    "weights.tv_sigma":     (1e-6,          1e-6,              1e-6),
-    "weights.tv_albedo":    (1e-3,          1e-3,              1e-3),
-    "weights.normal":       (1e-3,          1e-3,              1e-3),
-    "weights.entropy":      (1e-3,          1e-3,              1e-3),
-    "weights.normal_prior": (1.0,           1.0,               1.0),
-    "weights.env_negativity": (1.0,         1.0,               1.0),
-    "weights.env_directional": (0.02,       0.02,              0.02),
-    "weights.light_white":  (0.2,           0.2,               0.2),
+    # field                 fast            default            quality      baseline           baseline-fast
+    "resolutions":          ((32, 64),      (32, 64, 128),     (32, 64, 128), (32, 64, 128), (32, 64)),
+    "iterations":           ((150, 150),    (200, 250, 250),   (300, 400, 600), (200, 250, 250), (150, 150)),
+    "batch_rays":           (4096,          8192,              16384, 8192, 4096),
+    "lr_sigma":             (4.0,           4.0,               4.0, 4.0, 4.0),
+    "lr_albedo":            (0.02,          0.02,              0.02, 0.02, 0.02),
+    "lr_roughness":         (0.02,          0.02,              0.02, 0.02, 0.02),
+    "lr_light":             (0.02,          0.02,              0.02, 0.02, 0.02),
+    "lr_decay_per_stage":   (0.5,           0.5,               0.5, 0.5, 0.5),
+    "step_scale":           (0.75,          0.75,              0.75, 0.75, 0.75),
+    "sigma_init":           (40.0,          40.0,              40.0, 40.0, 40.0),
+    "hull_threshold":       (0.5,           0.5,               0.5, 0.5, 0.5),
+    "hull_carve":           (True,          True,              True, True, True),
+    "normal_grid_blur":     (0.75,          0.75,              0.75, 0.75, 0.75),
+    "normal_sigma_sat":     (20.0,          20.0,              20.0, 20.0, 20.0),
+    "refine_iterations":    (0,             60,                150, 60, 0),
+    "lr_normal":            (0.0,           0.0,               0.0, 0.0, 0.0),
+    "specular":             (True,          True,              True, True, True),
+    "fixed_f0":             (0.04,          0.04,              0.04, 0.04, 0.04),
+    "light_grid_res":       (128,           128,               128, 128, 128),
+    "shadow_refresh":       (100,           100,               100, 100, 100),
+    "ambient_occlusion":    (False,         False,             False, False, False),
+    "background":           ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0)),
+    "sh_degree":            (2,             2,                 2, 2, 2),
+    "fit_sun":              (True,          True,              True, True, True),
+    "light_init":           ("data",        "data",            "data", 'data', 'data'),
+    "tv_every":             (1,             4,                 4, 4, 1),
+    "frozen":               ((),            (),                (), (), ()),
+    "weights.photometric":  (1.0,           1.0,               1.0, 1.0, 1.0),
+    "weights.alpha":        (1.0,           1.0,               1.0, 1.0, 1.0),
+    "weights.tv_sigma":     (1e-6,          1e-6,              1e-6, 1e-06, 1e-06),
+    "weights.tv_albedo":    (1e-3,          1e-3,              1e-3, 0.001, 0.001),
+    "weights.normal":       (1e-3,          1e-3,              1e-3, 0.001, 0.001),
+    "weights.entropy":      (1e-3,          1e-3,              1e-3, 0.001, 0.001),
+    "weights.normal_prior": (1.0,           1.0,               1.0, 1.0, 1.0),
+    "weights.env_negativity": (1.0,         1.0,               1.0, 1.0, 1.0),
+    "weights.env_directional": (0.02,       0.02,              0.02, 0.02, 0.02),
+    "weights.light_white":  (0.2,           0.2,               0.2, 0.2, 0.2),
 }
 
 _PURPOSE = {
@@ -326,6 +327,9 @@ _PURPOSE = {
             "no shading-refinement stage",
     "default": "the preset the accuracy targets are stated for",
     "quality": "as default with more iterations and rays per step and a longer refinement",
+    "baseline": "the default schedule before the marches were clipped to the occupied cells and "
+                "the stages shortened, kept as the reference of benchmarks/fit_speed.py",
+    "baseline-fast": "the fast schedule of that time, the reference of the fast preset",
 }
 
 

@@ -10,7 +10,11 @@ Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
    by ``(seed, stage, step)``) rendered with the ``field_fit`` integrator (primal), the
    ray losses of :mod:`npr_mi.fit.losses` on their colours/opacities, the ray adjoints
    back-propagated by radiative backpropagation, the grid regularisers, one Adam step
-   and the projection of the parameters onto their ranges;
+   and the projection of the parameters onto their ranges.  Both marches visit only the
+   samples of a ray that can meet density (``FieldFitIntegrator.set_support``: the cells
+   around the hull carve, or around σ's non-zero texels when σ is fixed), in order of
+   the rays' sample counts, and the total variation sums only the voxel pairs touching
+   those texels — the same values and σ gradients as over the whole chord and grid;
 4. a checkpoint (atomic) of the stage result.
 
 After the grid stages, an optional shading-refinement stage (``refine_iterations``)
@@ -38,6 +42,7 @@ import numpy as np
 
 from ..field.grid import Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
+from ..field.occupancy import sample_support
 from ..field.shading_model import ShadingModel
 from ..jit import upload as upload_array
 from ..utils import note, progress
@@ -99,6 +104,13 @@ class Stage:
     cfg: FitConfig
     rays: Rays
     seed: int
+    support: object = None
+    """Texels that may hold density from the second step on (the carve mask; see
+    :func:`step`), or ``None`` when the support set at the stage start stays."""
+    support_sort: bool = True
+    """March the rays of a batch in order of their sample count."""
+    tv_pairs: object = None
+    """:func:`~npr_mi.fit.losses.tv_pairs` of the stage (``None``: the whole grids)."""
     density_scale: float = 1.0
     """``k`` of the data's box (:func:`~npr_mi.fit.hull.density_scale`): σ's gradient reaches
     Adam times ``k`` (the gradient of σ in reference units), so that Adam's ε acts alike at
@@ -158,15 +170,33 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     # σ went through the field's sanitiser above and after every step (projection)
     model.set_params({**fixed, **{k: opt[k] for k in opt.keys()}}, sanitized=True)
     carve = None
+    sigma_texels = params["sigma"][..., 0] > 0
+    support = None
     if hull is not None and "sigma" in opt.keys():
-        carve = upload_array(hull_mask(hull, R, dilate=2)[..., None], mi.TensorXf)
+        carve_np = hull_mask(hull, R, dilate=2)
+        carve = upload_array(carve_np[..., None], mi.TensorXf)
+        # σ lives in the carve after the first projection; before it, also where the
+        # resampled previous stage left density
+        integrator.set_support(sample_support(carve_np | sigma_texels))
+        support = carve_np
+    elif "sigma" not in opt.keys():  # σ fixed: zero wherever its texels are
+        integrator.set_support(sample_support(sigma_texels))
+    else:  # σ free everywhere
+        integrator.set_support(None)
     model.refresh_shadows(cfg.light_grid_res)
     normal_ref = None
     if "normal" in opt.keys() and cfg.weights.normal_prior > 0:
         normal_ref = upload_array(normal0, mi.TensorXf)
     n_it = cfg.refine_iterations if refine else cfg.iterations[index]
+    # TV over the pairs that can differ: those touching a texel that may hold density
+    # (exact for σ, zero elsewhere; albedo and roughness matter only there)
+    pairs = None
+    if carve is not None:
+        pairs = losses.tv_pairs(carve_np | sigma_texels)
+    elif "sigma" not in opt.keys():
+        pairs = losses.tv_pairs(sample_support(sigma_texels))
     return Stage(index, R, refine, n_it, model, integrator, opt, fixed, carve, normal_ref, cfg,
-                 rays, seed, k_density), params
+                 rays, seed, support=support, tv_pairs=pairs, density_scale=k_density), params
 
 
 def step(st: Stage, it: int) -> tuple[float, float]:
@@ -186,9 +216,20 @@ def step(st: Stage, it: int) -> tuple[float, float]:
     jitter = upload_array(jit)
     if st.fits_sigma and it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
         model.refresh_shadows(cfg.light_grid_res)
-    # primal march, then the loss on the ray values and its adjoints δL, δA
+    if it == 1 and st.support is not None:  # σ projected into the carve by step 0
+        st.integrator.set_support(sample_support(st.support))
+    # primal march over the samples that can hold density, then the loss on the ray
+    # values and its adjoints δL, δA
     with dr.suspend_grad():
-        L, A = st.integrator.march(dr.ADMode.Primal, o, d, jitter)
+        k_range = st.integrator.sample_range(o, d, jitter)
+        if st.support_sort:
+            # rays in order of their sample count: the SIMD packets of the march then hold
+            # rays of similar length (a packet runs as long as its longest ray)
+            perm = mi.UInt32(np.argsort(np.array(k_range[1] - k_range[0]), kind="stable").astype(np.uint32))
+            o, d, target, alpha, jitter = (dr.gather(type(v), v, perm) for v in (o, d, target, alpha, jitter))
+            k_range = tuple(dr.gather(mi.Float, k, perm) for k in k_range)
+        dr.eval(k_range)
+        L, A = st.integrator.march(dr.ADMode.Primal, o, d, jitter, k_range=k_range)
         dr.eval(L, A)
     dr.enable_grad(L, A)
     loss = w.photometric * losses.photometric_l1(L, target)
@@ -201,14 +242,15 @@ def step(st: Stage, it: int) -> tuple[float, float]:
     δL, δA = dr.grad(L), dr.grad(A)
     dr.disable_grad(L, A)
     δN = mi.Float(w.normal / B) if w.normal > 0 else None
-    st.integrator.march(dr.ADMode.Backward, o, d, jitter, δL=δL, δA=δA, L_total=L, A_total=A, δN=δN)
+    st.integrator.march(dr.ADMode.Backward, o, d, jitter, δL=δL, δA=δA, L_total=L, A_total=A, δN=δN,
+                        k_range=k_range)
     # grid regularisers (total variation every tv_every-th step with tv_every× the weight)
     reg = []
     if it % cfg.tv_every == 0:
         if w.tv_sigma > 0 and "sigma" in opt:
-            reg.append((cfg.tv_every * w.tv_sigma) * losses.total_variation(opt["sigma"]))
+            reg.append((cfg.tv_every * w.tv_sigma) * losses.total_variation(opt["sigma"], st.tv_pairs))
         if w.tv_albedo > 0 and "albedo" in opt:
-            reg.append((cfg.tv_every * w.tv_albedo) * losses.total_variation(opt["albedo"]))
+            reg.append((cfg.tv_every * w.tv_albedo) * losses.total_variation(opt["albedo"], st.tv_pairs))
     if st.normal_ref is not None:
         reg.append(w.normal_prior * losses.normal_prior(opt["normal"], st.normal_ref))
     if "env" in opt:  # unknown lights: the environment emits, directional light goes to the sun, grey

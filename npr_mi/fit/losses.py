@@ -11,7 +11,9 @@ reference ``target`` and ``alpha``):
 per grid:
 
 * :func:`total_variation` — the sum over the three axes of the mean squared
-  forward difference of a ``(Z, Y, X, C)`` tensor;
+  forward difference of a ``(Z, Y, X, C)`` tensor (optionally summed over only the
+  pairs of voxels :func:`tv_pairs` lists, still divided by the full count: exactly the
+  whole grid's value and gradient where every other pair is constant, e.g. zero);
 * :func:`normal_prior` — the mean squared distance of a normal grid to a fixed one;
 
 per unknown-light parameter vector (``env``: SH radiance coefficients, 3 per
@@ -157,10 +159,61 @@ def opacity_entropy(A: mi.Float) -> mi.Float:
     return dr.mean(-(Ac * dr.log(Ac) + (1.0 - Ac) * dr.log(1.0 - Ac)))
 
 
-def total_variation(t: mi.TensorXf) -> mi.Float:
-    """Sum over the three grid axes of the mean squared forward difference of a (Z, Y, X, C) tensor."""
+def tv_pairs(mask: np.ndarray) -> dict:
+    """The forward-difference pairs of a grid that touch ``mask``, for :func:`total_variation`.
+
+    Parameters
+    ----------
+    mask : (Z, Y, X) bool array
+        Voxels whose differences to their neighbours count.
+
+    Returns
+    -------
+    dict
+        ``shape`` (Z, Y, X) and, per axis (0 = z, 1 = y, 2 = x), the flat indices of the
+        first voxel of every pair ``(v, v + e_axis)`` with ``v`` or ``v + e_axis`` in
+        ``mask`` (``mi.UInt32``), the index stride of the axis and its full pair count.
+    """
+    m = np.asarray(mask, bool)
+    if m.ndim != 3:
+        raise ValueError(f"mask: expected a (Z, Y, X) grid, got shape {m.shape}")
+    Z, Y, X = m.shape
+    strides = (Y * X, X, 1)
+    out = {"shape": m.shape, "axes": []}
+    for ax in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[ax], hi[ax] = slice(None, -1), slice(1, None)
+        touch = m[tuple(lo)] | m[tuple(hi)]
+        first = np.zeros(m.shape, bool)
+        first[tuple(lo)] = touch
+        idx = np.flatnonzero(first).astype(np.uint32)
+        out["axes"].append((mi.UInt32(idx), strides[ax], int(touch.size)))
+    return out
+
+
+def total_variation(t: mi.TensorXf, pairs: dict | None = None) -> mi.Float:
+    """Sum over the three grid axes of the mean squared forward difference of a (Z, Y, X, C) tensor.
+
+    With ``pairs`` (:func:`tv_pairs` of the same grid shape) only the listed pairs are summed,
+    each axis still divided by its full count of pairs times ``C``.
+    """
     if len(t.shape) != 4:
         raise ValueError(f"t: expected a (Z, Y, X, C) tensor, got shape {tuple(t.shape)}")
+    if pairs is not None:
+        if tuple(pairs["shape"]) != tuple(t.shape[:3]):
+            raise ValueError(f"pairs: made for a grid of shape {tuple(pairs['shape'])}, "
+                             f"got {tuple(t.shape[:3])}")
+        C = int(t.shape[3])
+        total = mi.Float(0.0)
+        for idx, stride, count in pairs["axes"]:
+            part = mi.Float(0.0)
+            for c in range(C):
+                a = dr.gather(mi.Float, t.array, idx * C + c)
+                b = dr.gather(mi.Float, t.array, (idx + stride) * C + c)
+                part = part + dr.sum(dr.square(b - a))
+            total = total + part * (1.0 / (count * C))
+        return total
     total = None
     for ax in range(3):
         sl_a = [slice(None)] * 4

@@ -71,26 +71,16 @@ def _map(aovs: dict, key: str, shape: tuple, required: bool = True):
     return a
 
 
-_RAY_CACHE: dict = {}
-_RAY_CACHE_SIZE = 4
-
-
 def _ray_directions(camera):
-    """Unit ray directions through the pixel centres (``Camera.pixel_directions``) as Dr.Jit arrays.
+    """Unit ray directions through the pixel centres as Dr.Jit arrays.
 
-    Kept for the last few cameras, so shading one view in several styles or
-    with several parameter sets computes its rays once.
+    The rays of :func:`npr_mi.field.march.camera_rays` (the convention of
+    ``Camera.pixel_directions``, computed on the device from opaque camera
+    parameters: a new view costs no host work and compiles nothing).
     """
-    key = (mi.variant(), camera.c2w.tobytes(), camera.width, camera.height, camera.fov_x,
-           getattr(camera, "fy", None), getattr(camera, "cx", None), getattr(camera, "cy", None))
-    if key not in _RAY_CACHE:
-        ys, xs = np.meshgrid(np.arange(camera.height) + 0.5, np.arange(camera.width) + 0.5, indexing="ij")
-        d = _vec3(camera.pixel_directions(np.stack([xs, ys], axis=-1)))
-        dr.eval(d)
-        while len(_RAY_CACHE) >= _RAY_CACHE_SIZE:
-            _RAY_CACHE.pop(next(iter(_RAY_CACHE)))
-        _RAY_CACHE[key] = d
-    return _RAY_CACHE[key]
+    from npr_mi.field.march import camera_rays
+
+    return camera_rays(camera)[1]
 
 
 def shade_aovs(aovs: dict, style, light, camera, background=(1.0, 1.0, 1.0),
@@ -131,7 +121,7 @@ def shade_aovs(aovs: dict, style, light, camera, background=(1.0, 1.0, 1.0),
     background enter the kernel as opaque Dr.Jit scalars and the AOVs are
     copied to 64-byte aligned buffers, so shading again with other values,
     another view or another image size reuses the compiled kernel.  The ray
-    directions of the last few cameras are cached, and the result is read
+    directions are computed on the device in the same kernel, and the result is read
     back one channel at a time (no size-specific export kernel).  NaN/inf AOV
     values read as 0.
     """
