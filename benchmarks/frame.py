@@ -36,6 +36,7 @@ import npr_mi  # noqa: E402,F401  (selects the variant)
 import drjit as dr  # noqa: E402
 
 from _frame_baseline import BASELINE_COMMIT, baseline_frame, load_baseline  # noqa: E402
+from npr_mi.jit import jit_kernels  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -101,15 +102,7 @@ def instrument():
 
 def compiles(fn) -> int:
     """Kernels ``fn`` had to compile (not found in the in-memory kernel cache)."""
-    old = dr.flag(dr.JitFlag.KernelHistory)
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history()
-        fn()
-        hist = dr.kernel_history((dr.KernelType.JIT,))
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, old)
-    return int(sum(1 for k in hist if not k.get("cache_hit", 0)))
+    return int(sum(1 for k in jit_kernels(fn) if not k.get("cache_hit", 0)))
 
 
 def timings(field, cams, res_list, reps, lines, live=None):

@@ -92,3 +92,16 @@ def safe_normalize(v: mi.Vector3f, fallback=None) -> tuple[mi.Vector3f, mi.Bool]
     n = w * dr.rsqrt(dr.fmax(dr.squared_norm(w), 1.0))
     fb = mi.Vector3f(0.0) if fallback is None else mi.Vector3f(fallback)
     return dr.select(valid, n, fb), valid
+
+
+def jit_kernels(fn) -> list[dict]:
+    """Run ``fn()`` and return the JIT kernels it launched (Dr.Jit's kernel history; an entry's
+    ``cache_hit`` is false for a kernel that had to be compiled).  The history flag is restored."""
+    old = dr.flag(dr.JitFlag.KernelHistory)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # reading clears it
+        fn()
+        return list(dr.kernel_history((dr.KernelType.JIT,)))
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, old)

@@ -1,5 +1,4 @@
 """npr_mi.frame: one stylised frame, the same pixels as the render verb, no recompilation per frame."""
-import drjit as dr
 import imageio.v3 as iio
 import numpy as np
 import pytest
@@ -10,6 +9,7 @@ from npr_mi.edges.compose import compose_gooch, compose_lines, compose_toon
 from npr_mi.field.io import save_field
 from npr_mi.field.march import render_aovs
 from npr_mi.field.normals import smoothed_normals
+from npr_mi.jit import jit_kernels
 from npr_mi.field.voxelize import field_from_sdf
 from npr_mi.frame import FrameRenderer, srgb_encoded
 from npr_mi.images import to_uint8
@@ -113,14 +113,7 @@ def test_params_as_dict_or_object_and_res(cube):
 
 
 def _compiled(fn):
-    old = dr.flag(dr.JitFlag.KernelHistory)
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history()
-        fn()
-        hist = dr.kernel_history((dr.KernelType.JIT,))
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, old)
+    hist = jit_kernels(fn)
     return len(hist), sum(1 for k in hist if not k["cache_hit"])
 
 
