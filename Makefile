@@ -12,29 +12,27 @@ PYTEST_ARGS ?= -n 2 --dist loadgroup
 
 setup: llvm chromium $(STAMP)
 
-# Dr.Jit 1.5 aborts with LLVM < 16 ("Cannot select ... fminimum"); install LLVM 19 where needed.
-llvm:
-	@if ls /usr/lib/*/libLLVM-19.so* /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || [ -n "$$DRJIT_LIBLLVM_PATH" ]; then \
+# $(call apt_need,TEST,PACKAGE,WHY): apt-get install PACKAGE unless the shell test TEST holds.
+define apt_need
+	@if $(1); then \
 	  true; \
 	elif command -v apt-get >/dev/null 2>&1; then \
-	  echo "installing libllvm19 (Dr.Jit needs LLVM >= 16)"; \
+	  echo "installing $(2) ($(3))"; \
 	  SUDO=; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
-	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libllvm19 >/dev/null; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $(2) >/dev/null; \
 	else \
-	  echo "warning: no apt-get; make sure Dr.Jit finds LLVM >= 16 (set DRJIT_LIBLLVM_PATH)"; \
+	  echo "warning: no apt-get; install $(2) by hand ($(3))"; \
 	fi
+endef
+
+# Dr.Jit 1.5 aborts with LLVM < 16 ("Cannot select ... fminimum"); install LLVM 19 where needed
+# (or point Dr.Jit at LLVM >= 16 with DRJIT_LIBLLVM_PATH).
+llvm:
+	$(call apt_need,ls /usr/lib/*/libLLVM-19.so* /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || [ -n "$$DRJIT_LIBLLVM_PATH" ],libllvm19,Dr.Jit needs LLVM >= 16)
 
 # The viewer's browser test drives Debian's Chromium with Playwright (whose own browser download is not used).
 chromium:
-	@if [ -x /usr/bin/chromium ]; then \
-	  true; \
-	elif command -v apt-get >/dev/null 2>&1; then \
-	  echo "installing chromium (the browser test of npr-mi view)"; \
-	  SUDO=; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
-	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null; \
-	else \
-	  echo "warning: no apt-get; the browser test of npr-mi view needs /usr/bin/chromium"; \
-	fi
+	$(call apt_need,[ -x /usr/bin/chromium ],chromium,the browser test of npr-mi view)
 
 # Tested versions from constraints.txt (pyproject.toml keeps the lower bounds); reruns only when either changes.
 $(STAMP): pyproject.toml constraints.txt

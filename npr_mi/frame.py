@@ -75,7 +75,7 @@ def _frozen_aovs(field, names):
     import drjit as dr
     import mitsuba as mi
 
-    from .field.march import AOV_CHANNELS, march, resolve
+    from .field.march import AOV_CHANNELS, march, pinhole_ray, resolve
 
     texs = tuple(x for x in (field.texture(g) for g in ("sigma", "albedo", "roughness", "normal")) if x is not None)
     occ = field.occupancy_array()
@@ -85,11 +85,7 @@ def _frozen_aovs(field, names):
         def fn(cam, idx, texs, occ):  # the field's textures and occupancy are inputs (their data is read)
             org, right, up, back, cx, cy, ifx, ify, w = cam
             row = idx // w
-            col = idx - row * w
-            x = (mi.Float(col) + 0.5 - cx) * ifx
-            y = (cy - mi.Float(row) - 0.5) * ify
-            d = dr.normalize(mi.Vector3f(*(right[i] * x + up[i] * y - back[i] for i in range(3))))
-            o = org + dr.zeros_like(d)
+            o, d = pinhole_ray(org, right, up, back, cx, cy, ifx, ify, idx - row * w, row)
             vals = resolve(march(field, o, d, names), d, names)
             return tuple(c for a in names for c in ((vals[a],) if len(AOV_CHANNELS[a]) == 1
                                                        else (vals[a][0], vals[a][1], vals[a][2])))

@@ -63,6 +63,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from npr_mi.field.march import pinhole_ray
 from npr_mi.field.normals import NORMAL_MODES, eval_normal_valid, face_forward, resolve_mode, safe_normalize
 from npr_mi.jit import upload
 
@@ -254,11 +255,7 @@ def _response_trace(field, t, pix, cam, mode, dirs, along):
     org, right, up, back, fx, fy, cx, cy, ifx, ify, Wu, Wf, Hf, h = cam
     # the rays of npr_mi.field.march.camera_rays, for the listed pixels
     row = pix // Wu
-    col = pix - row * Wu
-    xr = (mi.Float(col) + 0.5 - cx) * ifx
-    yr = (cy - mi.Float(row) - 0.5) * ify
-    d = dr.normalize(mi.Vector3f(*(right[i] * xr + up[i] * yr - back[i] for i in range(3))))
-    o = org + dr.zeros_like(d)
+    o, d = pinhole_ray(org, right, up, back, cx, cy, ifx, ify, pix - row * Wu, row)
     t_p = dr.gather(mi.Float, t, pix)
     tol = h * 3.0
 

@@ -389,6 +389,17 @@ def resolve(raw: dict, d: mi.Vector3f, aovs=AOVS) -> dict:
     return out
 
 
+def pinhole_ray(org, right, up, back, cx, cy, ifx, ify, col, row, jx=0.5, jy=0.5):
+    """Origin and unit direction of the pinhole ray through pixel ``(col, row)`` at sub-pixel
+    position ``(jx, jy)``: the camera centre ``org``, its axes ``right``, ``up``, ``back``
+    (world, as three components each), principal point ``(cx, cy)`` and inverse focal lengths
+    ``(ifx, ify)``; any of them may be opaque or per-lane values."""
+    x = (mi.Float(col) + jx - cx) * ifx
+    y = (cy - mi.Float(row) - jy) * ify
+    d = dr.normalize(mi.Vector3f(*(right[i] * x + up[i] * y - back[i] for i in range(3))))  # |d| >= 1
+    return org + dr.zeros_like(d), d
+
+
 def camera_rays(camera, spp: int = 1, seed: int = 0, jitter: bool = False):
     """Dr.Jit rays of a camera: ``(o, d, offset)`` with ``H·W·spp`` lanes, pixel-major.
 
@@ -416,13 +427,11 @@ def camera_rays(camera, spp: int = 1, seed: int = 0, jitter: bool = False):
         jy = mi.sample_tea_float32(idx, seed_o + 1)
     fx = camera.focal
     fy, cx, cy = (getattr(camera, k, d) for k, d in (("fy", fx), ("cx", 0.5 * w), ("cy", 0.5 * h)))
-    x = (mi.Float(col) + jx - op(cx)) * op(1.0 / fx)
-    y = (op(cy) - mi.Float(row) - jy) * op(1.0 / fy)
     R = camera.c2w[:3, :3]
-    d = mi.Vector3f(*(op(R[i, 0]) * x + op(R[i, 1]) * y - op(R[i, 2]) for i in range(3)))
-    d = dr.normalize(d)  # |d| >= 1: never zero
+    axes = [[op(R[i, j]) for i in range(3)] for j in range(3)]
     c = camera.origin
-    o = mi.Point3f(op(c[0]), op(c[1]), op(c[2])) + dr.zeros(mi.Vector3f, n)
+    o, d = pinhole_ray(mi.Point3f(op(c[0]), op(c[1]), op(c[2])), *axes, op(cx), op(cy), op(1.0 / fx),
+                       op(1.0 / fy), col, row, jx, jy)
     if not jitter:
         return o, d, 0.5
     return o, d, mi.sample_tea_float32(idx, seed_o + 2)
