@@ -728,7 +728,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = None
+    global _INTERRUPTED
+    args, _INTERRUPTED = None, False
     sys.unraisablehook = _quiet_unraisable
     try:
         parser = build_parser()
@@ -744,12 +745,10 @@ def main(argv: list[str] | None = None) -> int:
             dr.set_thread_count(args.threads)
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        print("npr-mi: interrupted", file=sys.stderr, flush=True)
-        return 130
+        return _stop_interrupted()
     except (CLIError, ValueError) as e:
         if _interrupted(e):
-            print("npr-mi: interrupted", file=sys.stderr, flush=True)
-            return 130
+            return _stop_interrupted()
         return _fail(str(e) or type(e).__name__)
     except RecursionError:
         return _fail("input nested too deeply to read")
@@ -757,8 +756,7 @@ def main(argv: list[str] | None = None) -> int:
         return _fail("out of memory (try a smaller --res, --spp or fewer views)")
     except Exception as e:
         if _interrupted(e):  # e.g. an ImportError of an extension whose initialisation SIGINT broke
-            print("npr-mi: interrupted", file=sys.stderr, flush=True)
-            return 130
+            return _stop_interrupted()
         if not isinstance(e, OSError):
             raise
         # input/output failures (permissions, full disk, vanished files): name the file
@@ -783,9 +781,20 @@ def _interrupted(e: BaseException) -> bool:
     return False
 
 
+_INTERRUPTED = False
+
+
+def _stop_interrupted() -> int:
+    global _INTERRUPTED
+    _INTERRUPTED = True  # objects the interrupt left half-built are collected from here on
+    print("npr-mi: interrupted", file=sys.stderr, flush=True)
+    return 130
+
+
 def _quiet_unraisable(unraisable):
-    """Errors in destructors after a failed write (a writer closing its file again) are not news."""
-    if isinstance(unraisable.exc_value, OSError):
+    """Errors in destructors after a failed write (a writer closing its file again) or of objects an
+    interrupt left half-built (an image writer stopped inside its constructor) are not news."""
+    if _INTERRUPTED or isinstance(unraisable.exc_value, OSError):
         return
     sys.__unraisablehook__(unraisable)
 

@@ -310,6 +310,48 @@ def test_sigint_is_one_line_and_exit_130(world, tmp_path):
     assert list(tmp_path.iterdir()) == []  # the half-written dataset and the lock are gone
 
 
+def test_interrupt_inside_a_constructor_stays_one_line(monkeypatch, capsys):
+    """SIGINT can land inside a writer's constructor (imageio's Pillow plugin, before its buffers
+    exist); its destructor then fails when the object is collected. That is not news after an
+    interrupt: the run still prints one line and exits 130."""
+    import gc
+
+    from npr_mi import cli
+
+    class HalfBuilt:
+        def __init__(self):
+            raise KeyboardInterrupt
+
+        def __del__(self):
+            self.buffers.clear()  # AttributeError: the constructor never got this far
+
+    def verb(args):
+        HalfBuilt()
+
+    real = cli.build_parser
+
+    def parser():
+        p = real()
+        parse = p.parse_args
+        p.parse_args = lambda argv: SimpleNamespace(**{**vars(parse(argv)), "func": verb})
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", parser)
+    monkeypatch.setattr(sys, "unraisablehook", sys.unraisablehook)  # main installs its own
+    assert cli.main(["--quiet", "fit", "ds", "out.npz"]) == 130
+    gc.collect()
+    assert capsys.readouterr().err == "npr-mi: interrupted\n"
+    cli._INTERRUPTED = False  # outside an interrupt, a destructor's error still shows
+
+    class Broken:
+        def __del__(self):
+            raise AttributeError("broken destructor")
+
+    Broken()
+    gc.collect()
+    assert "broken destructor" in capsys.readouterr().err
+
+
 def test_strict_json():
     """Every JSON npr-mi writes is strict: a non-finite number is written as null and reported."""
     from npr_mi.utils import dumps_strict, finite_json
