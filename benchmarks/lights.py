@@ -9,7 +9,8 @@ For every scene, a dataset folder ``DATA_DIR/<scene>`` (48 views 256², 16 test 
 
 Each fit is evaluated on the test views re-shaded with the dataset's lights
 (``lights="dataset"``) and with the field's own lights (``lights="fitted"``: for the hidden
-fit the lights it estimated).  Recorded per scene and mode: test PSNR with both lights,
+fit the lights it estimated; a dataset whose lights the model cannot shade, such as an environment
+map, gets no ``dataset`` row).  Recorded per scene and mode: test PSNR with both lights,
 albedo PSNR (per-channel median scaling), normal MAE, mask IoU, fit seconds, the fitted
 sun direction and its angle to the dataset's first directional light.
 
@@ -80,13 +81,21 @@ def run_scene(scene: str, args) -> dict:
         field = load_field(path)
         row = {"fit_seconds": field.meta.get("fit_seconds"), "fit_wall_seconds": wall}
         for lights in ("dataset", "fitted"):
-            rep = evaluate(field, ds, max_views=args.eval_views, lights=lights)
+            try:
+                rep = evaluate(field, ds, max_views=args.eval_views, lights=lights)
+            except ValueError as e:  # lights the model cannot shade (an environment map): no such row
+                if lights != "dataset":
+                    raise
+                print(f"  {scene} {mode}: not re-shaded with the dataset's lights ({e})", flush=True)
+                row[lights] = None
+                continue
             row[lights] = {k: rep[k] for k in KEYS}
         row["sun_dir"] = field.meta.get("sun_dir")
         row["sun_E"] = field.meta.get("sun_E")
         row["sun_angle_deg"] = _sun_angle(field.meta, ds / "lights.json")
         rows[mode] = row
-        d, f = row["dataset"], row["fitted"]
+        f = row["fitted"]
+        d = row["dataset"] or {**f, "psnr": float("nan")}  # albedo, normals and IoU do not depend on the lights
         print(f"  {scene:10s} {mode:6s} psnr(dataset) {d['psnr']:.2f}  psnr(fitted) {f['psnr']:.2f}  "
               f"albedo {d['albedo_psnr']:.2f}  normals {d['normal_mae_deg']:.2f}°  IoU {d['mask_iou']:.4f}  "
               f"fit {row['fit_seconds']:.0f} s", flush=True)

@@ -316,13 +316,19 @@ def _cmd_fit(args):
               specular=False if args.no_specular else None, hide_lights=args.hide_lights,
               bbox=args.bbox)
     for s in res.stats:
-        psnr = s.get("psnr")
-        psnr = f"{psnr:.2f} dB" if isinstance(psnr, (int, float)) and psnr == psnr and abs(psnr) != float("inf") \
-            else "n/a (no iterations)"
-        print(f"stage {s['stage']} {s['resolution']}^3: {s['iterations']} it, {s['seconds']:.1f} s, "
-              f"train PSNR {psnr}")
+        print(stage_line(s))
     print(f"wrote {out}")
     return 0
+
+
+def stage_line(s: dict) -> str:
+    """The line ``npr-mi fit`` prints for a stage entry of :attr:`FitResult.stats`."""
+    psnr = s.get("psnr")
+    psnr = f"{psnr:.2f} dB" if isinstance(psnr, (int, float)) and psnr == psnr and abs(psnr) != float("inf") \
+        else "n/a (no iterations)"
+    its = f"{s['iterations']} it" if s.get("planned", s["iterations"]) == s["iterations"] else \
+        f"{s['iterations']} of {s['planned']} it (loss flat)"
+    return f"stage {s['stage']} {s['resolution']}^3: {its}, {s['seconds']:.1f} s, train PSNR {psnr}"
 
 
 @verb

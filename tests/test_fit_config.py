@@ -73,7 +73,8 @@ def test_from_dict_checks_every_key_and_value():
            ({"lr_sigma": float("nan")}, "lr_sigma"), ({"resolutions": 64}, "resolutions"),
            ({"resolutions": [32, "x"]}, r"resolutions\[1\]"), ({"weights": {"beta": 1.0}}, "weights.beta"),
            ({"weights": {"alpha": -1.0}}, "weights.alpha"), ({"iterations": [1]}, "iterations"),
-           ({"frozen": ["colour"]}, "frozen"), ({"sigma_init": 0.0}, "sigma_init")]
+           ({"frozen": ["colour"]}, "frozen"), ({"sigma_init": 0.0}, "sigma_init"),
+           ({"plateau": 1.0}, "plateau"), ({"plateau": -0.1}, "plateau"), ({"plateau_window": 1}, "plateau_window")]
     for d, key in bad:
         with pytest.raises(ValueError, match=f"^{key}"):
             FitConfig.from_dict(d)
@@ -109,3 +110,12 @@ def test_fit_bad_config_is_one_line_naming_file_and_key(tmp_path, capsys, text, 
     assert not out.exists()
     assert main(["fit", "--config", str(tmp_path / "missing.json"), "--print-config"]) == 2
     assert "missing.json" in capsys.readouterr().err
+
+
+def test_fit_stage_line_says_when_a_stage_stopped_early():
+    from npr_mi.cli import stage_line
+
+    full = {"stage": 1, "resolution": 64, "iterations": 250, "planned": 250, "seconds": 12.34, "psnr": 30.126}
+    assert stage_line(full) == "stage 1 64^3: 250 it, 12.3 s, train PSNR 30.13 dB"
+    assert stage_line({**full, "iterations": 163}) == "stage 1 64^3: 163 of 250 it (loss flat), 12.3 s, train PSNR 30.13 dB"
+    assert stage_line({**full, "psnr": float("nan")}).endswith("train PSNR n/a (no iterations)")

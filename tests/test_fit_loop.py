@@ -186,3 +186,25 @@ def test_a_field_without_lights_needs_lights_to_be_shaded():
         ShadingModel.from_field(f)  # no fitted environment, no lights given
     m = ShadingModel.from_field(f, lights=LIGHTS)  # the dataset's lights shade it
     assert not m.unknown_lights
+
+
+def test_plateau_rule_compares_two_windows():
+    from npr_mi.fit.loop import plateaued
+
+    falling = list(np.linspace(1.0, 0.5, 40))
+    assert not plateaued(falling[:9], 0.01, 5)  # fewer than two windows: never flat
+    assert not plateaued(falling, 0.1, 5)  # still falling ~12 % per window
+    assert plateaued(falling, 0.15, 5)  # ... which a 15 % rule calls flat
+    assert plateaued([0.5] * 10, 0.01, 5) and not plateaued([0.5] * 10, 0.0, 5)  # 0: off
+    noisy = [0.5 + 0.01 * (-1) ** i for i in range(20)]
+    assert plateaued(noisy, 0.01, 5) and not plateaued(falling[:10] + [float("nan")] * 10, 0.01, 5)
+
+
+def test_a_stage_stops_when_its_loss_flattens(data):
+    """With a plateau rule a stage ends once its loss is flat; its entry says how far it got."""
+    full = fit_field(data, _tiny(iterations=(12, 4)), seed=3)
+    cut = fit_field(data, _tiny(iterations=(12, 4), plateau=0.9, plateau_window=2), seed=3)
+    assert [s["iterations"] for s in full.stats] == [12, 4] and [s["planned"] for s in full.stats] == [12, 4]
+    assert [s["iterations"] for s in cut.stats] == [4, 4]  # two windows of 2, then 'flat' at 90 %
+    assert [s["planned"] for s in cut.stats] == [12, 4]
+    assert cut.field.meta["fit_stats"][0]["iterations"] == 4

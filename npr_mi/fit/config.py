@@ -142,6 +142,12 @@ class FitConfig:
     tv_every: int = 4
     """Apply the total-variation terms every this many steps, with the weight multiplied by it
     (the same mean gradient): over full 128³ grids they took ~43 % of a step."""
+    plateau: float = 0.0
+    """Stop a stage once its loss flattens: from step ``2·plateau_window`` on, when the mean ray loss
+    of the last ``plateau_window`` steps lies less than this fraction below the mean of the
+    ``plateau_window`` steps before them.  0: every stage runs all its ``iterations``."""
+    plateau_window: int = 40
+    """Steps per window of the ``plateau`` test."""
     frozen: tuple = ()
     """Parameters kept fixed (no gradient work), a subset of
     ``sigma, albedo, roughness, env, sun, normal``."""
@@ -172,6 +178,10 @@ class FitConfig:
             raise ValueError(f"normal_sigma_sat: must be > 0, got {self.normal_sigma_sat}")
         if self.tv_every < 1:
             raise ValueError(f"tv_every: must be >= 1, got {self.tv_every}")
+        if not 0.0 <= self.plateau < 1.0:
+            raise ValueError(f"plateau: must lie in [0, 1), got {self.plateau}")
+        if self.plateau_window < 2:
+            raise ValueError(f"plateau_window: must be >= 2, got {self.plateau_window}")
         if not self.step_scale > 0:
             raise ValueError(f"step_scale: must be > 0, got {self.step_scale}")
         if not self.sigma_init > 0:
@@ -273,7 +283,8 @@ _FIELD_TYPES = {
     "hull_carve": bool, "normal_grid_blur": float, "normal_sigma_sat": float,
     "refine_iterations": int, "lr_normal": float, "specular": bool, "fixed_f0": float,
     "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool, "background": "floats",
-    "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "frozen": "strs",
+    "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "plateau": float,
+    "plateau_window": int, "frozen": "strs",
 }
 
 
@@ -309,6 +320,8 @@ PRESET_TABLE = {
     "fit_sun":              (True,          True,              True, True, True),
     "light_init":           ("data",        "data",            "data", 'data', 'data'),
     "tv_every":             (1,             4,                 4, 4, 1),
+    "plateau":              (0.0,           0.0,               0.0, 0.0, 0.0),
+    "plateau_window":       (40,            40,                40, 40, 40),
     "frozen":               ((),            (),                (), (), ()),
     "weights.photometric":  (1.0,           1.0,               1.0, 1.0, 1.0),
     "weights.alpha":        (1.0,           1.0,               1.0, 1.0, 1.0),

@@ -290,6 +290,26 @@ def step(st: Stage, it: int) -> tuple[float, float]:
     return float(loss[0]), float(mse[0])
 
 
+def plateaued(losses_: list, rel: float, window: int) -> bool:
+    """True once the loss has flattened (:attr:`FitConfig.plateau`).
+
+    Parameters
+    ----------
+    losses_ : list of float
+        The stage's losses so far, one per step.
+    rel : float
+        Relative improvement below which the loss counts as flat (0: never).
+    window : int
+        Steps per window: the mean of the last ``window`` losses is compared with the mean
+        of the ``window`` before them.
+    """
+    if rel <= 0 or len(losses_) < 2 * window:
+        return False
+    before = float(np.mean(losses_[-2 * window:-window]))
+    last = float(np.mean(losses_[-window:]))
+    return bool(np.isfinite(before) and np.isfinite(last) and before - last < rel * abs(last))
+
+
 # ------------------------------------------------------------------- fit ---
 def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
               checkpoint: str | os.PathLike | None = None, resume: bool = False,
@@ -367,10 +387,14 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
             if it % 10 == 0 or it == st.iterations - 1:
                 bar.set_postfix(loss=f"{lv:.4f}",
                                 psnr=f"{-10 * math.log10(max(np.mean(mses[-20:]), 1e-10)):.2f}")
+            if it < st.iterations - 1 and plateaued(losses_, cfg.plateau, cfg.plateau_window):
+                break
+        bar.close()
         params = st.params_numpy(params)
         seconds = time.perf_counter() - t_stage
         tail = mses[-max(1, min(20, len(mses))):] if mses else [float("nan")]
-        entry = {"stage": index, "resolution": st.resolution, "iterations": st.iterations,
+        entry = {"stage": index, "resolution": st.resolution, "iterations": len(losses_),
+                 "planned": st.iterations,
                  "seconds": seconds, "kind": "refine" if st.refine else "grid",
                  "loss": float(np.mean(losses_[-20:])) if losses_ else float("nan"),
                  "loss_first": float(losses_[0]) if losses_ else float("nan"),
