@@ -6,7 +6,8 @@ Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
    0.5; later stages: the previous stage resampled with ``dr.resample``), held by one
    :class:`~npr_mi.field.grid.Field` whose grids are bound to the optimiser's tensors;
 2. shadow grids from the current σ (refreshed every ``shadow_refresh`` steps);
-3. ``iterations[s]`` calls of :func:`step`: ``batch_rays`` random training rays (seeded
+3. ``iterations[s]`` calls of :func:`step` (fewer once the loss is flat, with
+   :attr:`FitConfig.plateau` set, see :func:`plateaued`): ``batch_rays`` random training rays (seeded
    by ``(seed, stage, step)``) rendered with the ``field_fit`` integrator (primal), the
    ray losses of :mod:`npr_mi.fit.losses` on their colours/opacities, the ray adjoints
    back-propagated by radiative backpropagation, the grid regularisers, one Adam step
@@ -67,8 +68,9 @@ class FitResult:
     params : dict
         Final parameters as numpy arrays (grids ``(Z, Y, X, C)``).
     stats : list of dict
-        Per stage: ``stage, resolution, iterations, seconds, kind, loss`` (mean of the last 20
-        steps), ``loss_first`` (first step), ``psnr`` (training PSNR of the last 20 steps).
+        Per stage: ``stage, resolution, iterations`` (steps run), ``planned`` (the stage's
+        ``iterations``; more when :attr:`FitConfig.plateau` stopped it), ``seconds, kind, loss``
+        (mean of the last 20 steps), ``loss_first`` (first step), ``psnr`` (training PSNR of the last 20 steps).
     """
 
     field: Field
