@@ -6,6 +6,7 @@ Every verb validates its arguments up front; bad input ends with a one-line
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -737,6 +738,7 @@ def main(argv: list[str] | None = None) -> int:
     global _INTERRUPTED
     args, _INTERRUPTED = None, False
     sys.unraisablehook = _quiet_unraisable
+    watchdog = _arm_interrupt_watchdog() if argv is None else None  # the command line itself
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -774,6 +776,67 @@ def main(argv: list[str] | None = None) -> int:
             what = getattr(args, "output", None) or ""  # a write without a file name: the verb's output
             reason = f"cannot write ({reason})"
         return _fail(f"{what}: {reason}" if what else reason)
+    finally:
+        if watchdog is not None:
+            watchdog()
+
+
+#: Seconds a Ctrl-C may take to stop the run through Python before the run stops at once.
+INTERRUPT_GRACE_S = 5.0
+
+
+def _arm_interrupt_watchdog():
+    """Make Ctrl-C stop the run even when the main thread is stuck in native code.
+
+    Python raises KeyboardInterrupt only once the main thread runs Python again; a native
+    call that never returns (a render wound down by Mitsuba's own SIGINT handler can
+    hang so) would make Ctrl-C do nothing.  Python's signal handler writes every signal to
+    a wake-up pipe; a thread reading it waits :data:`INTERRUPT_GRACE_S` after a SIGINT and,
+    if the run is still going, removes this process's temporaries and locks
+    (:func:`npr_mi.utils.remove_own_temporaries`), says ``npr-mi: interrupted`` unless the
+    run already did, and exits 130.  Returns the function that disarms it.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        previous = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except (ValueError, OSError):
+        os.close(r)
+        os.close(w)
+        return None
+    done = threading.Event()
+
+    def watch():
+        from npr_mi.utils import remove_own_temporaries
+
+        with contextlib.closing(open(r, "rb", buffering=0)) as pipe:
+            while True:
+                try:
+                    got = pipe.read(64)
+                except OSError:
+                    return
+                if not got:
+                    return  # disarmed
+                if signal.SIGINT in got and not done.wait(INTERRUPT_GRACE_S):
+                    remove_own_temporaries()
+                    if not _INTERRUPTED:
+                        os.write(2, b"npr-mi: interrupted\n")
+                    os._exit(130)
+
+    threading.Thread(target=watch, name="npr-mi-interrupt", daemon=True).start()
+
+    def disarm():
+        done.set()
+        with contextlib.suppress(ValueError, OSError):
+            signal.set_wakeup_fd(previous)
+        os.close(w)
+
+    return disarm
 
 
 def _interrupted(e: BaseException) -> bool:

@@ -182,9 +182,38 @@ def check_max(name: str, value, hi, why: str = "") -> None:
 
 
 # ------------------------------------------------------------- temporaries ---
+#: (folder, name prefix) of every temporary this process may hold, and its output locks: what
+#: :func:`remove_own_temporaries` clears when a run has to stop at once.
+_TEMP_PLACES: set = set()
+_LOCKS: set = set()
+
+
 def temp_prefix(path) -> str:
     """The name prefix of this process's temporaries of ``path``: ``.<name>.tmp-<pid>-``."""
-    return f".{Path(path).name}.tmp-{os.getpid()}-"
+    p = Path(path)
+    prefix = f".{p.name}.tmp-{os.getpid()}-"
+    _TEMP_PLACES.add((p.parent, prefix))
+    return prefix
+
+
+def remove_own_temporaries() -> None:
+    """Remove every temporary (:func:`temp_prefix`) and output lock this process holds.
+
+    The last act of a run that must stop at once (see ``npr_mi.cli``): nothing half
+    written stays behind, as when the run unwinds normally.
+    """
+    for folder, prefix in list(_TEMP_PLACES):
+        try:
+            entries = list(os.scandir(folder))
+        except OSError:
+            continue
+        for e in entries:
+            if e.name.startswith(prefix):
+                _remove(Path(folder) / e.name)
+    for lock in list(_LOCKS):
+        with contextlib.suppress(OSError):
+            if lock.read_text().strip() == str(os.getpid()):
+                lock.unlink()
 
 
 def pid_alive(pid: int) -> bool:
@@ -328,12 +357,14 @@ def output_lock(path, name: str = "OUT"):
         break
     else:
         raise OutputError(f"{name} {p}: cannot take the lock {lock}")
+    _LOCKS.add(lock)
     try:
         yield lock
     finally:
         with contextlib.suppress(OSError):
             if lock.read_text().strip() == str(os.getpid()):
                 lock.unlink()
+        _LOCKS.discard(lock)
 
 
 # -------------------------------------------------------------------- JSON ---

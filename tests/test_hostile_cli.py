@@ -310,6 +310,54 @@ def test_sigint_is_one_line_and_exit_130(world, tmp_path):
     assert list(tmp_path.iterdir()) == []  # the half-written dataset and the lock are gone
 
 
+_STUCK = r"""
+import ctypes, sys
+from pathlib import Path
+from npr_mi import cli
+from npr_mi.utils import atomic_path, output_lock
+
+def stuck(args):
+    out = Path("o.npz")
+    with output_lock(out), atomic_path(out) as tmp:
+        Path(tmp).write_text("half")
+        print("ready", flush=True)
+        libc = ctypes.CDLL(None)
+        m, c = ctypes.create_string_buffer(128), ctypes.create_string_buffer(128)  # zeroed: initialisers
+        libc.pthread_mutex_lock(m)
+        libc.pthread_cond_wait(c, m)  # native code that a signal does not end
+
+real = cli.build_parser
+def parser():
+    p = real()
+    parse = p.parse_args
+    p.parse_args = lambda argv=None: type(parse(argv))(**{**vars(parse(argv)), "func": stuck})
+    return p
+cli.build_parser = parser
+cli.INTERRUPT_GRACE_S = 1.0
+sys.argv = ["npr-mi", "--quiet", "fit", "ds", "o.npz"]
+sys.exit(cli.main())
+"""
+
+
+def test_ctrl_c_stops_a_run_stuck_in_native_code(tmp_path):
+    """Ctrl-C ends a run whose main thread never returns from native code (as a render wound down by
+    Mitsuba's own handler can): exit 130, one line, its temporary and its lock removed."""
+    p = subprocess.Popen([sys.executable, "-c", _STUCK], cwd=tmp_path, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline() == "ready\n"
+    assert sorted(q.name for q in tmp_path.iterdir())[0] == ".o.npz.lock"  # and the temporary
+    assert len(list(tmp_path.iterdir())) == 2
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    try:
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()  # a run that did not stop must not outlive the test
+    assert p.returncode == 130 and err == "npr-mi: interrupted\n", (p.returncode, err)
+    assert 0.9 < time.monotonic() - t0 < 30  # after the grace period, not before
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_interrupt_inside_a_constructor_stays_one_line(monkeypatch, capsys):
     """SIGINT can land inside a writer's constructor (imageio's Pillow plugin, before its buffers
     exist); its destructor then fails when the object is collected. That is not news after an
