@@ -311,7 +311,7 @@ def test_sigint_is_one_line_and_exit_130(world, tmp_path):
 
 
 _STUCK = r"""
-import ctypes, sys
+import ctypes, signal, sys
 from pathlib import Path
 from npr_mi import cli
 from npr_mi.utils import atomic_path, output_lock
@@ -324,7 +324,10 @@ def stuck(args):
         libc = ctypes.CDLL(None)
         m, c = ctypes.create_string_buffer(128), ctypes.create_string_buffer(128)  # zeroed: initialisers
         libc.pthread_mutex_lock(m)
-        libc.pthread_cond_wait(c, m)  # native code that a signal does not end
+        # native code that never returns, on a thread the signal does not interrupt (it is
+        # delivered to another thread, where Python's handler still records it)
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        libc.pthread_cond_wait(c, m)
 
 real = cli.build_parser
 def parser():
