@@ -320,13 +320,13 @@ def stuck(args):
     out = Path("o.npz")
     with output_lock(out), atomic_path(out) as tmp:
         Path(tmp).write_text("half")
-        print("ready", flush=True)
         libc = ctypes.CDLL(None)
         m, c = ctypes.create_string_buffer(128), ctypes.create_string_buffer(128)  # zeroed: initialisers
         libc.pthread_mutex_lock(m)
         # native code that never returns, on a thread the signal does not interrupt (it is
         # delivered to another thread, where Python's handler still records it)
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        print("ready", flush=True)
         libc.pthread_cond_wait(c, m)
 
 real = cli.build_parser
@@ -350,6 +350,7 @@ def test_ctrl_c_stops_a_run_stuck_in_native_code(tmp_path):
     assert p.stdout.readline() == "ready\n"
     assert sorted(q.name for q in tmp_path.iterdir())[0] == ".o.npz.lock"  # and the temporary
     assert len(list(tmp_path.iterdir())) == 2
+    time.sleep(1.0)  # let it enter the wait: a signal that comes earlier is KeyboardInterrupt in Python
     t0 = time.monotonic()
     p.send_signal(signal.SIGINT)
     try:
