@@ -825,7 +825,7 @@ def _arm_interrupt_watchdog():
                 if signal.SIGINT in got and not done.wait(INTERRUPT_GRACE_S):
                     remove_own_temporaries()
                     if not _INTERRUPTED:
-                        os.write(2, b"npr-mi: interrupted\n")
+                        os.write(2, INTERRUPTED_LINE.encode())
                     os._exit(130)
 
     threading.Thread(target=watch, name="npr-mi-interrupt", daemon=True).start()
@@ -851,12 +851,15 @@ def _interrupted(e: BaseException) -> bool:
 
 
 _INTERRUPTED = False
+#: What an interrupted run says on stderr (through Python, or from the watchdog).
+INTERRUPTED_LINE = "npr-mi: interrupted\n"
 
 
 def _stop_interrupted() -> int:
     global _INTERRUPTED
     _INTERRUPTED = True  # objects the interrupt left half-built are collected from here on
-    print("npr-mi: interrupted", file=sys.stderr, flush=True)
+    sys.stderr.write(INTERRUPTED_LINE)
+    sys.stderr.flush()
     return 130
 
 

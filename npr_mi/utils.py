@@ -211,9 +211,14 @@ def remove_own_temporaries() -> None:
             if e.name.startswith(prefix):
                 _remove(Path(folder) / e.name)
     for lock in list(_LOCKS):
-        with contextlib.suppress(OSError):
-            if lock.read_text().strip() == str(os.getpid()):
-                lock.unlink()
+        _release_lock(lock)
+
+
+def _release_lock(lock: Path) -> None:
+    """Remove ``lock`` if this process holds it (its content is our pid)."""
+    with contextlib.suppress(OSError):
+        if lock.read_text().strip() == str(os.getpid()):
+            lock.unlink()
 
 
 def pid_alive(pid: int) -> bool:
@@ -361,9 +366,7 @@ def output_lock(path, name: str = "OUT"):
     try:
         yield lock
     finally:
-        with contextlib.suppress(OSError):
-            if lock.read_text().strip() == str(os.getpid()):
-                lock.unlink()
+        _release_lock(lock)
         _LOCKS.discard(lock)
 
 
