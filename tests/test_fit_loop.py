@@ -208,3 +208,54 @@ def test_a_stage_stops_when_its_loss_flattens(data):
     assert [s["iterations"] for s in cut.stats] == [4, 4]  # two windows of 2, then 'flat' at 90 %
     assert [s["planned"] for s in cut.stats] == [12, 4]
     assert cut.field.meta["fit_stats"][0]["iterations"] == 4
+
+
+def test_albedo_shading_term_alone_unbakes_the_light_from_the_albedo(data):
+    """Unknown lights: an albedo made brighter where the sun lights the sphere; the term alone
+    flattens it (and is not used with known lights)."""
+    from npr_mi.field.normals import normal_blur_voxels
+    from npr_mi.fit import losses
+    from npr_mi.fit.data import Rays
+    from npr_mi.fit.hull import world_config
+    from npr_mi.fit.loop import _model_for, begin_stage, step
+    from npr_mi.fit.params import initial_params, stage_field
+
+    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "normal", "entropy")}
+    cfg = _tiny(resolutions=(16,), iterations=(40,), tv_every=1, frozen=("sigma",),
+                weights=LossWeights(**zero, albedo_shading=1.0))
+    hidden = FitData(data.cameras, data.images, [], data.bbox_min, data.bbox_max, diffuse_only=True)
+    params = initial_params(hidden, cfg, False, unknown_lights=True)
+    wcfg = world_config(cfg, data.bbox_min, data.bbox_max)
+    sv = losses.surface_voxels(params["sigma"][..., 0], normal_blur_voxels(wcfg.normal_grid_blur, 16),
+                               wcfg.normal_sigma_sat)
+    l = -np.asarray(LIGHTS[0]["direction"]) / np.linalg.norm(LIGHTS[0]["direction"])
+    shade = np.maximum(sv["normal"] @ l, 0.0)
+    alb = params["albedo"].reshape(-1, 3)
+    alb[sv["index"]] = (0.25 + 0.5 * shade)[:, None] * np.array([1.0, 0.8, 0.6])
+    model = _model_for(hidden, cfg, stage_field(hidden, params), False)
+    integ = mi.load_dict({"type": "field_fit", "step_scale": 0.75})
+    integ.model = model
+    st, _ = begin_stage(0, params, hidden, cfg, model, integ, Rays(hidden, cfg.background), None, 0)
+    assert st.surface is not None and dr.width(st.surface["index"]) == len(sv["index"])
+
+    def beta2():
+        sf = st.surface
+        D = model.diffuse_light(sf["p"], sf["n"])
+        y = losses.LUMA[0] * D[0] + losses.LUMA[1] * D[1] + losses.LUMA[2] * D[2]
+        return float(losses.albedo_shading_slope(st.opt["albedo"], sf["index"], y, sf["weight"])[0])
+
+    b0 = beta2()
+    assert b0 > 0.05  # the baked albedo rises with the model's own diffuse light
+    for it in range(cfg.iterations[0]):
+        step(st, it)
+    assert beta2() < 0.2 * b0
+    a = np.array(st.opt["albedo"]).reshape(-1, 3)[sv["index"]]
+    assert np.all(np.isfinite(a)) and np.all((a >= 0) & (a <= 1))
+    # off (weight 0), or known lights: no surface set, no work
+    cfg0 = cfg.replace(weights=LossWeights(**{**zero, "alpha": 1.0, "albedo_shading": 0.0}))
+    st0, _ = begin_stage(0, params, hidden, cfg0, model, integ, Rays(hidden, cfg.background), None, 0)
+    assert st0.surface is None
+    known = _model_for(data, cfg, stage_field(data, params), False)
+    integ.model = known
+    st1, _ = begin_stage(0, params, data, cfg, known, integ, Rays(data, cfg.background), None, 0)
+    assert st1.surface is None

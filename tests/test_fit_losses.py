@@ -159,3 +159,76 @@ def test_normal_consistency_value_and_gradient():
     np.testing.assert_allclose(g, _fd(term, n), rtol=1e-3, atol=1e-6)
     facing = np.sum(n * d, 1) <= 0  # normals facing the camera cost nothing
     assert np.all(np.array(v)[facing] == 0.0) and facing.any()
+
+
+def _ball_shell(R=32, radius=10.0):
+    z, y, x = np.meshgrid(*(np.arange(R) + 0.5,) * 3, indexing="ij")
+    sigma = 40.0 * ((x - R / 2) ** 2 + (y - R / 2) ** 2 + (z - R / 2) ** 2 < radius ** 2)
+    return sigma, losses.surface_voxels(sigma, 1.0, 20.0)
+
+
+def test_surface_voxels_lie_on_the_shell_with_outward_normals():
+    R, radius = 32, 10.0
+    _, sv = _ball_shell(R, radius)
+    xyz = sv["ijk"] + 0.5 - R / 2
+    r = np.linalg.norm(xyz, axis=1)
+    assert len(r) > 1000
+    # a shell on the inner side of the surface (where compositing weights lie): no deep interior,
+    # no empty space
+    assert np.all((r > radius - 2.5) & (r < radius + 1.0))
+    assert np.median(r) < radius
+    cos = np.sum(sv["normal"] * xyz / r[:, None], axis=1)
+    assert np.min(cos) > 0.95  # outward (−∇ occupancy)
+    assert abs(sv["weight"].mean() - 1.0) < 1e-5 and np.all(sv["weight"] > 0)
+    flat = np.unravel_index(sv["index"], (R, R, R))
+    assert np.array_equal(np.stack(flat[::-1], 1), sv["ijk"].astype(int))
+    empty = losses.surface_voxels(np.zeros((8, 8, 8)), 1.0, 20.0)
+    assert len(empty["index"]) == 0 and empty["normal"].shape == (0, 3)
+    with pytest.raises(ValueError, match="sigma_sat"):
+        losses.surface_voxels(np.zeros((8, 8, 8)), 1.0, 0.0)
+
+
+def test_albedo_shading_slope_value_and_gradient():
+    R = 32
+    _, sv = _ball_shell(R)
+    l = np.array([0.3, 0.8, 0.5]) / np.linalg.norm([0.3, 0.8, 0.5])
+    c = np.maximum(sv["normal"] @ l, 0.0)
+    shade = (3.0 * c / np.pi + 0.25).astype(np.float32)
+    w = sv["weight"].astype(np.float64)
+
+    def slope(y):
+        s_hat = shade / np.average(shade, weights=w) - 1.0
+        return np.average(y / np.average(y, weights=w) * s_hat, weights=w) / np.average(s_hat ** 2, weights=w)
+
+    rng = np.random.default_rng(1)
+    cases = {"uniform": np.full(len(c), 0.5), "baked": 0.5 * (1.0 + 0.8 * c),
+             "random": rng.uniform(0.2, 0.8, len(c))}
+    values = {}
+    for name, y in cases.items():
+        A = np.full((R, R, R, 3), 0.3, np.float32)
+        A.reshape(-1, 3)[sv["index"]] = y[:, None]
+        T = mi.TensorXf(A)
+        dr.enable_grad(T)
+        b = losses.albedo_shading_slope(T, mi.UInt32(sv["index"]), mi.Float(shade), mi.Float(sv["weight"]))
+        dr.backward(b)
+        values[name] = float(b[0])
+        assert values[name] == pytest.approx(slope(y) ** 2, rel=1e-3, abs=1e-6)  # float32 sums
+        g = np.array(dr.grad(T)).reshape(-1, 3)
+        assert np.all(np.isfinite(g))
+        mask = np.ones(R ** 3, bool)
+        mask[sv["index"]] = False
+        assert np.all(g[mask] == 0.0)  # only the listed voxels
+        if name == "baked":  # descending dims the lit side: gradient grows with the shading
+            assert np.corrcoef(g[sv["index"], 1], c)[0, 1] > 0.9
+            # luminance weights per channel
+            gi = g[sv["index"]]
+            k = np.argmax(np.abs(gi[:, 1]))
+            assert gi[k] / gi[k, 1] == pytest.approx(np.array(losses.LUMA) / losses.LUMA[1], rel=1e-4)
+    assert values["uniform"] < 1e-10 and values["random"] < 1e-3 < values["baked"]
+    # constant shading: no slope, zero gradient (no division by a zero variance)
+    T = mi.TensorXf(np.full((R, R, R, 3), 0.5, np.float32))
+    dr.enable_grad(T)
+    b = losses.albedo_shading_slope(T, mi.UInt32(sv["index"]), mi.Float(np.ones(len(c), np.float32)),
+                                    mi.Float(sv["weight"]))
+    dr.backward(b)
+    assert float(b[0]) == 0.0 and np.all(np.array(dr.grad(T)) == 0.0)

@@ -250,9 +250,25 @@ class ShadingModel:
         n = self.normal(p, wo, active)
         rho = f.eval_albedo(p, active)
         rough = f.eval_roughness(p, active) if self.specular else None
+        diffuse, direct = self._lighting(p, n, active)
+        spec = mi.Color3f(0.0)
+        if self.specular:
+            for l, EV, cos in direct:
+                spec += dr.minimum(ggx_specular(n, l, wo, rough, self.f0) * cos, SPEC_COS_MAX) * EV
+        col = rho * diffuse + spec
+        return sigma, col, n
+
+    def diffuse_light(self, p, n, active=True):
+        """``D(p, n) = Σ_k E_k max(n·l_k, 0) V_k / π + L_a + E_sh(n) / π``: the light the albedo
+        multiplies at world points ``p`` with normals ``n`` (the colour of a sample is
+        ``ρ D + specular``), lights, environment and shadows as in :meth:`sample`."""
+        return self._lighting(p, n, active)[0]
+
+    def _lighting(self, p, n, active=True):
+        """The diffuse light ``D`` and, per shadowed direct light, ``(l, E V, max(n·l, 0))``."""
+        f = self.field
         irr = mi.Color3f(0.0)
         amb = mi.Color3f(0.0)
-        spec = mi.Color3f(0.0)
         direct = []
         for i, L in enumerate(self.lights):
             if L["type"] == "directional":
@@ -280,17 +296,16 @@ class ShadingModel:
             # itself: inside the shell the path to the light crosses the same optical
             # depth the camera ray did (~1), which would darken every lit surface.
             u_sh = f.to_local(p + n * (self.shadow_offset * float(np.min(self.voxel_size))))
+        terms = []
         for key, l, E in direct:
             cos = dr.fmax(dr.dot(n, l), 0.0)
             V = self.shadow[key].eval(u_sh, active=active)[0] if key in self.shadow else 1.0
-            e = E * (cos * V)
-            irr += e
-            if self.specular:
-                spec += dr.minimum(ggx_specular(n, l, wo, rough, self.f0) * cos, SPEC_COS_MAX) * (E * V)
+            EV = E * V
+            irr += EV * cos
+            terms.append((l, EV, cos))
         if "ao" in self.shadow:
             amb = amb * self.shadow["ao"].eval(u_sh, active=active)[0]
-        col = rho * (irr * (1.0 / math.pi) + amb) + spec
-        return sigma, col, n
+        return irr * (1.0 / math.pi) + amb, terms
 
     # --- shadows ------------------------------------------------------------
     def shadow_keys(self) -> list:

@@ -53,6 +53,13 @@ class LossWeights:
     """Unknown lights: energy of the SH environment's non-constant bands relative to its constant
     band (:func:`~npr_mi.fit.losses.env_directional`), so that directional light goes to the sun,
     whose shadows are modelled, instead of into an unshadowed environment."""
+    albedo_shading: float = 10.0
+    """Unknown lights: squared slope of the albedo's relative luminance regressed on the relative
+    diffuse light over the surface voxels (:func:`~npr_mi.fit.losses.albedo_shading_slope`).  An
+    object's albedo does not depend on how brightly a part of it is lit; without this term the fit
+    may explain the images with a sun too weak and an ambient too bright, compensated by a brighter
+    albedo on the lit side (fandisk: 15 dB albedo, sun 10° off).  Evaluated every ``tv_every``-th
+    step; with known lights the light is given and the term is not used."""
     light_white: float = 0.2
     """Unknown lights: squared relative deviation from grey of the environment's and of the sun's
     RGB (:func:`~npr_mi.fit.losses.light_white_balance`); resolves the albedo–light colour ambiguity
@@ -333,6 +340,7 @@ PRESET_TABLE = {
     "weights.env_negativity": (1.0,         1.0,               1.0, 1.0, 1.0),
     "weights.env_directional": (0.02,       0.02,              0.02, 0.02, 0.02),
     "weights.light_white":  (0.2,           0.2,               0.2, 0.2, 0.2),
+    "weights.albedo_shading": (10.0,        10.0,              10.0, 0.0, 0.0),
 }
 
 _PURPOSE = {

@@ -113,6 +113,10 @@ class Stage:
     """March the rays of a batch in order of their sample count."""
     tv_pairs: object = None
     """:func:`~npr_mi.fit.losses.tv_pairs` of the stage (``None``: the whole grids)."""
+    surface: object = None
+    """Surface voxels of the stage's start σ for ``weights.albedo_shading`` with unknown lights
+    (``index``, world points ``p``, normals ``n``, ``weight`` as Dr.Jit arrays; see
+    :func:`~npr_mi.fit.losses.surface_voxels`), or ``None``."""
     density_scale: float = 1.0
     """``k`` of the data's box (:func:`~npr_mi.fit.hull.density_scale`): σ's gradient reaches
     Adam times ``k`` (the gradient of σ in reference units), so that Adam's ε acts alike at
@@ -197,8 +201,24 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         pairs = losses.tv_pairs(carve_np | sigma_texels)
     elif "sigma" not in opt.keys():
         pairs = losses.tv_pairs(sample_support(sigma_texels))
+    surface = None
+    if cfg.weights.albedo_shading > 0 and "albedo" in opt.keys() and model.unknown_lights:
+        surface = _surface(params["sigma"][..., 0], data, cfg, R)
     return Stage(index, R, refine, n_it, model, integrator, opt, fixed, carve, normal_ref, cfg,
-                 rays, seed, support=support, tv_pairs=pairs, density_scale=k_density), params
+                 rays, seed, support=support, tv_pairs=pairs, surface=surface,
+                 density_scale=k_density), params
+
+
+def _surface(sigma: np.ndarray, data: FitData, cfg: FitConfig, R: int) -> dict | None:
+    """:func:`~npr_mi.fit.losses.surface_voxels` of ``sigma`` as Dr.Jit arrays with world points."""
+    sv = losses.surface_voxels(sigma, normal_blur_voxels(cfg.normal_grid_blur, R), cfg.normal_sigma_sat)
+    if len(sv["index"]) < 16:
+        return None
+    lo = np.asarray(data.bbox_min, np.float64)
+    ext = np.asarray(data.bbox_max, np.float64) - lo
+    p = lo + (sv["ijk"] + 0.5) / R * ext
+    return {"index": upload_array(sv["index"], mi.UInt32, np.uint32), "p": upload_array(p, mi.Point3f),
+            "n": upload_array(sv["normal"], mi.Vector3f), "weight": upload_array(sv["weight"], mi.Float)}
 
 
 def step(st: Stage, it: int) -> tuple[float, float]:
@@ -240,12 +260,13 @@ def step(st: Stage, it: int) -> tuple[float, float]:
     if w.entropy > 0:
         loss += w.entropy * losses.opacity_entropy(A)
     mse = dr.mean(dr.sum(dr.square(dr.detach(L) - target)) / 3.0)
-    dr.backward(loss)
+    dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)  # every ray term may be 0
     δL, δA = dr.grad(L), dr.grad(A)
     dr.disable_grad(L, A)
     δN = mi.Float(w.normal / B) if w.normal > 0 else None
-    st.integrator.march(dr.ADMode.Backward, o, d, jitter, δL=δL, δA=δA, L_total=L, A_total=A, δN=δN,
-                        k_range=k_range)
+    if w.photometric > 0 or w.alpha > 0 or w.entropy > 0 or δN is not None:  # else no ray gradient
+        st.integrator.march(dr.ADMode.Backward, o, d, jitter, δL=δL, δA=δA, L_total=L, A_total=A,
+                            δN=δN, k_range=k_range)
     # grid regularisers (total variation every tv_every-th step with tv_every× the weight)
     reg = []
     if it % cfg.tv_every == 0:
@@ -253,6 +274,14 @@ def step(st: Stage, it: int) -> tuple[float, float]:
             reg.append((cfg.tv_every * w.tv_sigma) * losses.total_variation(opt["sigma"], st.tv_pairs))
         if w.tv_albedo > 0 and "albedo" in opt:
             reg.append((cfg.tv_every * w.tv_albedo) * losses.total_variation(opt["albedo"], st.tv_pairs))
+        if st.surface is not None:
+            sf = st.surface
+            with dr.suspend_grad():
+                D = model.diffuse_light(sf["p"], sf["n"])
+                sY = losses.LUMA[0] * D[0] + losses.LUMA[1] * D[1] + losses.LUMA[2] * D[2]
+                dr.eval(sY)
+            reg.append((cfg.tv_every * w.albedo_shading)
+                       * losses.albedo_shading_slope(opt["albedo"], sf["index"], sY, sf["weight"]))
     if st.normal_ref is not None:
         reg.append(w.normal_prior * losses.normal_prior(opt["normal"], st.normal_ref))
     if "env" in opt:  # unknown lights: the environment emits, directional light goes to the sun, grey

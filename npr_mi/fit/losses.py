@@ -31,6 +31,12 @@ basis function; ``sun_E``: the sun's RGB irradiance):
   ``t = c_0`` plus the same for the sun's irradiance ``t = E_sun``: grey lights, so that
   the colour goes to the albedo;
 
+per set of surface voxels (:func:`surface_voxels`):
+
+* :func:`albedo_shading_slope` — ``β²`` with ``β`` the weighted least-squares slope of the
+  albedo's relative luminance ``ρ̂ = Y(ρ) / sg(mean Y(ρ))`` on the relative diffuse light
+  ``ŝ = Y(D) / mean Y(D)`` (``D`` gradient-stopped): albedo independent of shading;
+
 and per sample of the march (back-propagated inside the fitting integrator, so it
 is a function of one sample):
 
@@ -48,6 +54,7 @@ import math
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from scipy import ndimage
 
 from ..field.sh import sh_basis, sh_count
 
@@ -238,3 +245,78 @@ def normal_consistency(w: mi.Float, n: mi.Vector3f, d: mi.Vector3f) -> mi.Float:
     """Per-sample normal-consistency term ``w · max(0, n · d)²`` (``d`` the ray direction)."""
     c = dr.fmax(dr.dot(n, d), 0.0)
     return w * c * c
+
+
+#: Rec. 709 luminance weights.
+LUMA = (0.2126, 0.7152, 0.0722)
+
+
+def surface_voxels(sigma: np.ndarray, blur: float, sigma_sat: float, min_weight: float = 0.2) -> dict:
+    """Voxels of the surface shell of a density grid, their normals and weights.
+
+    The occupancy ``o = min(σ / σ_sat, 1)`` blurred by a Gaussian of ``blur`` voxels, ``G``;
+    a voxel belongs to the shell where ``w = |∇G| G`` (the inner half of the ramp, where a ray's
+    compositing weights lie) exceeds ``min_weight`` times its maximum.
+
+    Returns
+    -------
+    dict
+        ``index`` (flat (Z, Y, X) voxel indices, uint32), ``ijk`` ((M, 3) x, y, z voxel
+        coordinates), ``normal`` ((M, 3) unit ``−∇G / |∇G|``), ``weight`` ((M,) float32,
+        mean 1); all empty when the grid holds no surface.
+    """
+    if blur < 0:
+        raise ValueError(f"blur: must be >= 0, got {blur}")
+    if not sigma_sat > 0:
+        raise ValueError(f"sigma_sat: must be > 0, got {sigma_sat}")
+    s = np.nan_to_num(np.asarray(sigma, np.float64), nan=0.0, posinf=sigma_sat, neginf=0.0)
+    G = np.clip(s / sigma_sat, 0.0, 1.0)
+    if blur > 0:
+        G = ndimage.gaussian_filter(G, blur, mode="nearest")
+    gz, gy, gx = np.gradient(G)
+    g = np.stack([gx, gy, gz], -1)
+    mag = np.linalg.norm(g, axis=-1)
+    w = mag * G
+    top = float(w.max()) if w.size else 0.0
+    keep = (w > min_weight * top) & (mag > 1e-9) if top > 0 else np.zeros(G.shape, bool)
+    zyx = np.argwhere(keep)
+    ww = w[keep]
+    return {"index": np.ravel_multi_index(zyx.T, G.shape).astype(np.uint32) if len(zyx) else
+            np.zeros(0, np.uint32),
+            "ijk": zyx[:, ::-1].astype(np.float32),
+            "normal": (-g[keep] / mag[keep, None]).astype(np.float32),
+            "weight": (ww / ww.mean()).astype(np.float32) if len(ww) else np.zeros(0, np.float32)}
+
+
+def albedo_shading_slope(albedo: mi.TensorXf, index: mi.UInt32, shading: mi.Float,
+                         weight: mi.Float) -> mi.Float:
+    """``β²``: the squared weighted least-squares slope of relative albedo luminance on relative shading.
+
+    Parameters
+    ----------
+    albedo : mi.TensorXf
+        (Z, Y, X, 3) albedo grid.
+    index : mi.UInt32
+        Flat (Z, Y, X) indices of the voxels (e.g. :func:`surface_voxels`).
+    shading : mi.Float
+        Luminance of the diffuse light ``D`` at each voxel (treated as a constant).
+    weight : mi.Float
+        Non-negative voxel weights.
+
+    Returns 0 when the shading does not vary (no slope to measure).
+    """
+    if len(albedo.shape) != 4 or albedo.shape[3] != 3:
+        raise ValueError(f"albedo: expected a (Z, Y, X, 3) tensor, got shape {tuple(albedo.shape)}")
+    C = 3
+    y = mi.Float(0.0)
+    for c in range(C):
+        y = y + LUMA[c] * dr.gather(mi.Float, albedo.array, index * C + c)
+    s = dr.detach(shading)
+    W = dr.fmax(dr.sum(weight), 1e-12)
+    m_y = dr.detach(dr.sum(weight * y) / W)
+    m_s = dr.sum(weight * s) / W
+    s_hat = s / dr.fmax(m_s, 1e-12) - 1.0
+    var = dr.sum(weight * s_hat * s_hat) / W
+    cov = dr.sum(weight * (y / dr.fmax(m_y, 1e-6)) * s_hat) / W
+    beta = dr.select(var > 1e-8, cov / dr.fmax(var, 1e-8), 0.0)
+    return dr.square(beta)
