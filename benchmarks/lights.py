@@ -20,7 +20,7 @@ Usage::
 
     python benchmarks/lights.py [--scenes spot cow] [--preset default] [--data-dir /work/data]
         [--out-dir out/bench_lights] [--eval-views N] [--iterations N,N,N] [--modes known hidden]
-        [--reuse]
+        [--reuse] [--config CONFIG.json --results OTHER.json --out-dir OTHER]
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ import npr_mi  # noqa: E402,F401
 from npr_mi.eval import evaluate  # noqa: E402
 from npr_mi.field.io import load_field  # noqa: E402
 from npr_mi.fit import fit  # noqa: E402
-from npr_mi.fit.config import PRESETS, preset as make_preset  # noqa: E402
+from npr_mi.fit.config import PRESETS, FitConfig, preset as make_preset  # noqa: E402
 from npr_mi.utils import atomic_path  # noqa: E402
 
 KEYS = ("psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "mask_iou")
@@ -67,6 +67,8 @@ def run_scene(scene: str, args) -> dict:
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = make_preset(args.preset)
+    if args.config is not None:
+        cfg = FitConfig.from_dict(json.loads(Path(args.config).read_text()), base=cfg)
     if args.iterations is not None:
         cfg = cfg.replace(iterations=args.iterations)
     rows = {}
@@ -146,6 +148,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="+", default=["spot", "cow"], help="dataset folder names under --data-dir")
     ap.add_argument("--preset", default="default", choices=PRESETS)
     ap.add_argument("--iterations", type=_iterations, default=None, help="override the preset's iterations")
+    ap.add_argument("--config", default=None, metavar="CONFIG.json",
+                    help="JSON object of FitConfig fields overriding the preset's (as `npr-mi fit --config`); "
+                         "give --results and --out-dir of their own")
     ap.add_argument("--data-dir", default="/work/data", help="folder of the datasets (default %(default)s)")
     ap.add_argument("--out-dir", default=str(ROOT / "out" / "bench_lights"), help="fitted fields go here")
     ap.add_argument("--eval-views", type=int, default=None, help="evaluate on the first N test views (default all)")
@@ -156,7 +161,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     res_path = Path(args.results)
     settings = {"preset": args.preset, "iterations": list(args.iterations) if args.iterations else None,
-                "eval_views": args.eval_views}
+                "eval_views": args.eval_views,
+                "config": json.loads(Path(args.config).read_text()) if args.config else None}
     results = {**settings, "scenes": {}}
     for scene in args.scenes:
         row = run_scene(scene, args)

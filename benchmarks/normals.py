@@ -8,7 +8,11 @@ the normal AOV over the ground-truth foreground of the 16 test views for:
 * ``cubic`` — the gradient of σ's cubic B-spline (no normal grid);
 * ``raw:B`` — the normal grid of σ smoothed by a Gaussian of ``B`` voxels;
 * ``sat:S:B`` — the grid of the saturated occupancy ``min(σ/S, 1)`` smoothed by ``B`` voxels
-  (what fits store, see :func:`npr_mi.field.normals.smoothed_normals`).
+  (what fits store, see :func:`npr_mi.field.normals.smoothed_normals`);
+* ``bil:S:B:A:K`` — an edge-aware candidate: the ``sat:S:B`` grid, then ``K`` passes of a
+  bilateral filter over the voxels that hold a normal (spatial σ 1.5 voxels, radius 2, range
+  weight ``exp(−((1 − n_i·n_j)/(1 − cos A))²)``), which averages normals within about ``A``
+  degrees of each other and leaves creases alone.
 
 The error is split into pixels within 2 px of a ground-truth silhouette/border line, of a
 crease line, and the rest.  Writes ``benchmarks/results/normals.json`` and ``normals.png``.
@@ -45,7 +49,31 @@ from npr_mi.utils import atomic_path  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results"
 VARIANTS = ["cubic", "raw:1", "raw:1.5", "raw:2", "sat:10:1.5", "sat:20:1", "sat:20:1.5",
-            "sat:20:2", "sat:40:1.5"]
+            "sat:20:2", "sat:40:1.5", "sat:20:0.5", "bil:20:0.5:20:2", "bil:20:0.75:20:2",
+            "bil:20:1.5:20:2"]
+
+
+def bilateral_normals(n, angle_deg: float, passes: int, radius: int = 2, sigma_space: float = 1.5):
+    """``passes`` bilateral passes over the voxels of the (Z, Y, X, 3) grid ``n`` holding a normal."""
+    shape = np.array(n.shape[:3])
+    band = np.argwhere(np.linalg.norm(n, axis=-1) > 0.5)
+    k = 1.0 - np.cos(np.radians(angle_deg))
+    offsets = [np.array(o) for o in np.ndindex(*(2 * radius + 1,) * 3)]
+    offsets = [o - radius for o in offsets if np.sum(np.square(o - radius)) <= radius * radius]
+    out = n.astype(np.float64)
+    for _ in range(passes):
+        ni = out[tuple(band.T)]
+        acc = np.zeros_like(ni)
+        for o in offsets:
+            j = band + o
+            ok = np.all((j >= 0) & (j < shape), axis=1)
+            nj = out[tuple(np.clip(j, 0, shape - 1).T)] * ok[:, None]
+            w = np.exp(-np.sum(o * o) / (2 * sigma_space ** 2)
+                       - np.square((1.0 - np.sum(ni * nj, axis=1)) / k))
+            acc += (w * (np.linalg.norm(nj, axis=1) > 0.5))[:, None] * nj
+        out = out.copy()
+        out[tuple(band.T)] = acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-9)
+    return out.astype(np.float32)
 
 
 def _grid(field, sigma, variant):
@@ -54,6 +82,9 @@ def _grid(field, sigma, variant):
     parts = variant.split(":")
     if parts[0] == "raw":
         return smoothed_normals(sigma, float(parts[1]))
+    if parts[0] == "bil":
+        base = smoothed_normals(sigma, float(parts[2]), sigma_sat=float(parts[1]))
+        return bilateral_normals(base, float(parts[3]), int(parts[4]))
     return smoothed_normals(sigma, float(parts[2]), sigma_sat=float(parts[1]))
 
 
