@@ -15,7 +15,8 @@ the normal AOV over the ground-truth foreground of the 16 test views for:
   degrees of each other and leaves creases alone.
 
 The error is split into pixels within 2 px of a ground-truth silhouette/border line, of a
-crease line, and the rest.  Writes ``benchmarks/results/normals.json`` and ``normals.png``.
+crease line, and the rest.  Writes ``benchmarks/results/normals.json`` and ``normals.png``
+(``--results`` elsewhere, e.g. for the scenes not tuned on).
 
 Run: ``python benchmarks/normals.py [--fits out/demo:spot out/fandisk:fandisk ...]``.
 """
@@ -169,15 +170,18 @@ def main(argv=None):
                     default=["out/demo:spot", "out/fandisk:fandisk", "out/primitives:primitives"],
                     help="FOLDER:SCENE pairs; FOLDER holds fit.npz and dataset/")
     ap.add_argument("--views", type=int, default=16)
+    ap.add_argument("--results", default=str(OUT / "normals.json"),
+                    help="JSON to write (the plot goes next to it as .png)")
     a = ap.parse_args(argv)
     fits = [f for f in a.fits if (Path(f.split(":")[0]) / "fit.npz").exists()]
     if not fits:
         sys.exit("normals: no fit found (run `make demo` or pass --fits FOLDER:SCENE)")
     rows = run(fits, a.views)
-    OUT.mkdir(parents=True, exist_ok=True)
-    with atomic_path(OUT / "normals.json", suffix=".json") as tmp:
+    res = Path(a.results)
+    res.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(res, suffix=".json") as tmp:
         Path(tmp).write_text(json.dumps({"rows": rows}, indent=1))
-    plot(rows, OUT / "normals.png")
+    plot(rows, res.with_suffix(".png"))
 
 
 if __name__ == "__main__":
