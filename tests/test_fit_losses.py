@@ -225,10 +225,12 @@ def test_albedo_shading_slope_value_and_gradient():
             k = np.argmax(np.abs(gi[:, 1]))
             assert gi[k] / gi[k, 1] == pytest.approx(np.array(losses.LUMA) / losses.LUMA[1], rel=1e-4)
     assert values["uniform"] < 1e-10 and values["random"] < 1e-3 < values["baked"]
-    # constant shading: no slope, zero gradient (no division by a zero variance)
-    T = mi.TensorXf(np.full((R, R, R, 3), 0.5, np.float32))
-    dr.enable_grad(T)
-    b = losses.albedo_shading_slope(T, mi.UInt32(sv["index"]), mi.Float(np.ones(len(c), np.float32)),
-                                    mi.Float(sv["weight"]))
-    dr.backward(b)
-    assert float(b[0]) == 0.0 and np.all(np.array(dr.grad(T)) == 0.0)
+    # constant shading, or no light at all: no slope, zero gradient (no division by a zero
+    # variance or mean)
+    for level in (1.0, 0.0):
+        T = mi.TensorXf(np.full((R, R, R, 3), 0.5, np.float32))
+        dr.enable_grad(T)
+        b = losses.albedo_shading_slope(T, mi.UInt32(sv["index"]), mi.Float(np.full(len(c), level, np.float32)),
+                                        mi.Float(sv["weight"]))
+        dr.backward(b)
+        assert float(b[0]) == 0.0 and np.all(np.array(dr.grad(T)) == 0.0)

@@ -315,7 +315,7 @@ def albedo_shading_slope(albedo: mi.TensorXf, index: mi.UInt32, shading: mi.Floa
     W = dr.fmax(dr.sum(weight), 1e-12)
     m_y = dr.detach(dr.sum(weight * y) / W)
     m_s = dr.sum(weight * s) / W
-    s_hat = s / dr.fmax(m_s, 1e-12) - 1.0
+    s_hat = (s - m_s) / dr.fmax(m_s, 1e-12)  # centred even where no light reaches (m_s = 0)
     var = dr.sum(weight * s_hat * s_hat) / W
     cov = dr.sum(weight * (y / dr.fmax(m_y, 1e-6)) * s_hat) / W
     beta = dr.select(var > 1e-8, cov / dr.fmax(var, 1e-8), 0.0)
