@@ -277,8 +277,7 @@ def step(st: Stage, it: int) -> tuple[float, float]:
         if st.surface is not None:
             sf = st.surface
             with dr.suspend_grad():
-                D = model.diffuse_light(sf["p"], sf["n"])
-                sY = losses.LUMA[0] * D[0] + losses.LUMA[1] * D[1] + losses.LUMA[2] * D[2]
+                sY = losses.luminance(model.diffuse_light(sf["p"], sf["n"]))
                 dr.eval(sY)
             reg.append((cfg.tv_every * w.albedo_shading)
                        * losses.albedo_shading_slope(opt["albedo"], sf["index"], sY, sf["weight"]))

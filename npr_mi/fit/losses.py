@@ -251,6 +251,11 @@ def normal_consistency(w: mi.Float, n: mi.Vector3f, d: mi.Vector3f) -> mi.Float:
 LUMA = (0.2126, 0.7152, 0.0722)
 
 
+def luminance(c) -> mi.Float:
+    """Rec. 709 luminance ``Σ_c LUMA_c c_c`` of a ``mi.Color3f`` (or any 3-component value)."""
+    return LUMA[0] * c[0] + LUMA[1] * c[1] + LUMA[2] * c[2]
+
+
 def surface_voxels(sigma: np.ndarray, blur: float, sigma_sat: float, min_weight: float = 0.2) -> dict:
     """Voxels of the surface shell of a density grid, their normals and weights.
 
@@ -307,10 +312,7 @@ def albedo_shading_slope(albedo: mi.TensorXf, index: mi.UInt32, shading: mi.Floa
     """
     if len(albedo.shape) != 4 or albedo.shape[3] != 3:
         raise ValueError(f"albedo: expected a (Z, Y, X, 3) tensor, got shape {tuple(albedo.shape)}")
-    C = 3
-    y = mi.Float(0.0)
-    for c in range(C):
-        y = y + LUMA[c] * dr.gather(mi.Float, albedo.array, index * C + c)
+    y = luminance([dr.gather(mi.Float, albedo.array, index * 3 + c) for c in range(3)])
     s = dr.detach(shading)
     W = dr.fmax(dr.sum(weight), 1e-12)
     m_y = dr.detach(dr.sum(weight * y) / W)

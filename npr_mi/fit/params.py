@@ -19,6 +19,7 @@ from ..jit import upload as _upload
 from .config import FitConfig
 from .data import FitData, jsonable
 from .hull import density_scale, hull_density, visual_hull
+from .losses import LUMA
 
 
 def initial_params(data: FitData, cfg: FitConfig, specular: bool, unknown_lights: bool) -> dict:
@@ -101,7 +102,8 @@ def estimate_lights(data: FitData, sigma: np.ndarray, degree: int, sun: bool, vi
     if not np.all(np.isfinite(coef)):
         return None
     a0, a = coef[0], coef[1:]
-    luma = a @ np.array([0.2126, 0.7152, 0.0722])
+    w = np.asarray(LUMA)
+    luma = a @ w
     norm = float(np.linalg.norm(luma))
     if norm < 1e-6:
         return None
@@ -111,7 +113,6 @@ def estimate_lights(data: FitData, sigma: np.ndarray, degree: int, sun: bool, vi
     env = np.zeros((K, 3))
     out = {}
     y00 = 0.28209479177387814
-    w = np.array([0.2126, 0.7152, 0.0722])
     if sun:  # grey lights (the colour goes to the albedo, as the white-balance term wants)
         E_s = np.full(3, max(2.0 * np.pi * float(l @ luma) / rho, 0.05))
         E_a = np.full(3, max(np.pi * float(a0 @ w) / rho - E_s[0] / 4.0, 0.05 * E_s[0]))
