@@ -124,6 +124,29 @@ def normal_blur_voxels(blur64: float, res: int) -> float:
     return float(blur64) * int(res) / 64.0
 
 
+def blurred_occupancy(sigma: np.ndarray, blur: float, sigma_sat: float | None = None):
+    """``G = G_blur * o`` with ``o = min(σ/σ_sat, 1)`` (σ itself without ``sigma_sat``), and its gradient.
+
+    σ is sanitised first (NaN reads as 0, values clamped to ``[0, SIGMA_MAX]``).
+
+    Returns
+    -------
+    G : (Z, Y, X) float64 array
+    grad : (Z, Y, X, 3) float64 array
+        ``∇G`` as (x, y, z) per voxel (``np.gradient``, voxel units).
+    """
+    if blur < 0:
+        raise ValueError(f"blur: must be >= 0, got {blur}")
+    if sigma_sat is not None and not sigma_sat > 0:
+        raise ValueError(f"sigma_sat: must be > 0, got {sigma_sat}")
+    s = np.nan_to_num(np.asarray(sigma, np.float64), nan=0.0, posinf=SIGMA_MAX, neginf=0.0)
+    s = np.clip(s, 0.0, SIGMA_MAX) if sigma_sat is None else np.clip(s / sigma_sat, 0.0, 1.0)
+    if blur > 0:
+        s = ndimage.gaussian_filter(s, blur, mode="nearest")
+    gz, gy, gx = np.gradient(s)
+    return s, np.stack([gx, gy, gz], axis=-1)
+
+
 def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = None) -> np.ndarray:
     """Normal grid ``−∇(G_blur * o) / |∇(G_blur * o)|`` of the occupancy ``o = min(σ/σ_sat, 1)``.
 
@@ -150,16 +173,7 @@ def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = N
     smooth surfaces against rounded creases.  Where the gradient vanishes the entry is zero
     (renderers then fall back to −d).
     """
-    if blur < 0:
-        raise ValueError(f"blur: must be >= 0, got {blur}")
-    if sigma_sat is not None and not sigma_sat > 0:
-        raise ValueError(f"sigma_sat: must be > 0, got {sigma_sat}")
-    s = np.nan_to_num(np.asarray(sigma, np.float64), nan=0.0, posinf=SIGMA_MAX, neginf=0.0)
-    s = np.clip(s, 0.0, SIGMA_MAX) if sigma_sat is None else np.clip(s / sigma_sat, 0.0, 1.0)
-    if blur > 0:
-        s = ndimage.gaussian_filter(s, blur, mode="nearest")
-    gz, gy, gx = np.gradient(s)
-    g = np.stack([gx, gy, gz], axis=-1)
+    _, g = blurred_occupancy(sigma, blur, sigma_sat)
     n = np.linalg.norm(g, axis=-1, keepdims=True)
     tiny = 1e-6 if sigma_sat is None else 1e-9
     out = np.where(n > tiny, -g / np.maximum(n, tiny), 0.0)

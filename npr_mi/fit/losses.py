@@ -54,8 +54,8 @@ import math
 import drjit as dr
 import mitsuba as mi
 import numpy as np
-from scipy import ndimage
 
+from ..field.normals import blurred_occupancy
 from ..field.sh import sh_basis, sh_count
 
 #: Opacity clip of :func:`opacity_entropy` (keeps ``log`` and its derivative finite).
@@ -259,7 +259,8 @@ def luminance(c) -> mi.Float:
 def surface_voxels(sigma: np.ndarray, blur: float, sigma_sat: float, min_weight: float = 0.2) -> dict:
     """Voxels of the surface shell of a density grid, their normals and weights.
 
-    The occupancy ``o = min(σ / σ_sat, 1)`` blurred by a Gaussian of ``blur`` voxels, ``G``;
+    The occupancy ``o = min(σ / σ_sat, 1)`` blurred by a Gaussian of ``blur`` voxels, ``G``
+    (:func:`~npr_mi.field.normals.blurred_occupancy`, as the fit's normal grid);
     a voxel belongs to the shell where ``w = |∇G| G`` (the inner half of the ramp, where a ray's
     compositing weights lie) exceeds ``min_weight`` times its maximum.
 
@@ -270,16 +271,9 @@ def surface_voxels(sigma: np.ndarray, blur: float, sigma_sat: float, min_weight:
         coordinates), ``normal`` ((M, 3) unit ``−∇G / |∇G|``), ``weight`` ((M,) float32,
         mean 1); all empty when the grid holds no surface.
     """
-    if blur < 0:
-        raise ValueError(f"blur: must be >= 0, got {blur}")
-    if not sigma_sat > 0:
+    if sigma_sat is None or not sigma_sat > 0:
         raise ValueError(f"sigma_sat: must be > 0, got {sigma_sat}")
-    s = np.nan_to_num(np.asarray(sigma, np.float64), nan=0.0, posinf=sigma_sat, neginf=0.0)
-    G = np.clip(s / sigma_sat, 0.0, 1.0)
-    if blur > 0:
-        G = ndimage.gaussian_filter(G, blur, mode="nearest")
-    gz, gy, gx = np.gradient(G)
-    g = np.stack([gx, gy, gz], -1)
+    G, g = blurred_occupancy(sigma, blur, sigma_sat)
     mag = np.linalg.norm(g, axis=-1)
     w = mag * G
     top = float(w.max()) if w.size else 0.0
