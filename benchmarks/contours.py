@@ -10,9 +10,13 @@ single-part reference.
 
 Writes ``benchmarks/results/contours.json`` and a markdown table (``contours.md``).
 
+With ``--fits NAME=FIT.npz:SCENE:DATASET ...`` it scores fitted fields instead, from their
+dataset's first test views (e.g. the dense fit against the one with the sparse band).
+
 Usage::
 
     python benchmarks/contours.py [--scenes bricks,truss,spot] [--grids 128,256] [--views 8] [--res 256]
+    python benchmarks/contours.py --fits dense=d.npz:bricks:DS band=b.npz:bricks:DS --out R.json
 """
 from __future__ import annotations
 
@@ -57,10 +61,11 @@ def _mean(scores: list, cls: str) -> dict:
     return out
 
 
-def run(scene_name: str, grid: int, cams) -> dict:
+def run(scene_name: str, grid: int, cams, field=None) -> dict:
     scene = mi.load_file(str(ROOT / "scenes" / f"{scene_name}.xml"))
     t = time.perf_counter()
-    field = field_from_mesh(scene, res=grid, sigma_max=SIGMA_MAX, shell=SHELL_VOXELS * 2.2 / grid)
+    if field is None:
+        field = field_from_mesh(scene, res=grid, sigma_max=SIGMA_MAX, shell=SHELL_VOXELS * 2.2 / grid)
     t_vox = time.perf_counter() - t
     materials = material_table(scene)
     scores = {"scan-opacity": [], "canny": []}
@@ -90,7 +95,11 @@ def main(argv=None) -> int:
     p.add_argument("--views", type=int, default=8)
     p.add_argument("--res", type=int, default=256)
     p.add_argument("--out", default=str(RESULTS / "contours.json"))
+    p.add_argument("--fits", nargs="+", default=None, metavar="NAME=FIT.npz:SCENE:DATASET",
+                   help="score fitted fields from their dataset's test views instead")
     a = p.parse_args(argv)
+    if a.fits:
+        return _fits(a)
     cams = DatasetConfig(test_views=a.views, res=a.res, radius=DEMO_RADIUS).cameras("test")
     res = {"setup": {"views": a.views, "res": a.res, "tol_px": 1.5, "radius": DEMO_RADIUS,
                      "sigma_max": SIGMA_MAX, "shell_voxels": SHELL_VOXELS,
@@ -108,13 +117,19 @@ def main(argv=None) -> int:
                 f"{d} interior P {v['interior']['precision']:.2f} R {v['interior']['recall']:.2f}"
                 for d, v in r["detectors"].items()), flush=True)
     out = Path(a.out)
+    _write(out, res, ["scene", "grid"], rows, "mesh-voxelised fields")
+    return 0
+
+
+def _write(out: Path, res: dict, first: list, rows: list, what: str) -> None:
+    """The JSON ``res`` and the markdown table of ``rows`` (columns ``first`` + detector and scores)."""
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(res, indent=2) + "\n")
-    head = ["scene", "grid", "detector", "int P", "int R", "int F", "out P", "out R", "out F", "all P", "all R",
-            "all F", "ms"]
+    head = first + ["detector", "int P", "int R", "int F", "out P", "out R", "out F", "all P", "all R",
+                    "all F", "ms"]
 
     def table(rows):
-        print("Interior vs outline contours (mesh-voxelised fields, 1.5 px)\n")
+        print(f"Interior vs outline contours ({what}, 1.5 px)\n")
         print("| " + " | ".join(head) + " |")
         print("|" + "---|" * len(head))
         for r in rows:
@@ -122,6 +137,29 @@ def main(argv=None) -> int:
 
     print_and_save(table, rows, out.with_suffix(".md"))
     print(f"wrote {out}")
+
+
+def _fits(a) -> int:
+    from npr_mi.data import load_dataset
+    from npr_mi.field.io import load_field
+
+    res, rows = {"setup": {"views": a.views, "tol_px": 1.5, "gt": "mesh occluding contours + border lines"},
+                 "runs": {}}, []
+    for spec in a.fits:
+        name, rest = spec.split("=", 1)
+        fit, scene, ds = rest.split(":")
+        field = load_field(fit)
+        cams = load_dataset(ds, "test").cameras[:a.views]
+        grid = field.band.shape[0] if field.band is not None else field.resolution[0]
+        r = run(scene, grid, cams, field=field)
+        r["fit"] = fit
+        res["runs"][name] = r
+        for d, v in r["detectors"].items():
+            rows.append([name, grid, d] + [f"{v[c][k]:.3f}" for c in ("interior", "outline", "all")
+                                           for k in ("precision", "recall", "f")] + [f"{v['time_ms']:.0f}"])
+            print(f"{name}: {d} all F {v['all']['f']:.3f}, interior P {v['interior']['precision']:.2f} "
+                  f"R {v['interior']['recall']:.2f}", flush=True)
+    _write(Path(a.out), res, ["fit", "lattice"], rows, "fitted fields")
     return 0
 
 

@@ -178,5 +178,8 @@ def evaluate(field, dataset, split: str = "test", max_views: int | None = None,
         "settings": {"background": bg.tolist(), "normals": normals, "aovs": list(EVAL_AOVS),
                      "lights": used,
                      "fit_config": field.meta.get("fit_config"),
-                     "grid_resolution": list(field.resolution)},
+                     "grid_resolution": list(field.resolution),
+                     "band": None if field.band is None else {
+                         "shape": list(field.band.shape), "bricks": field.band.count,
+                         "fraction": field.band.fraction, "mbytes": field.band.nbytes() / 2 ** 20}},
     }

@@ -77,7 +77,7 @@ def _frozen_aovs(field, names):
 
     from .field.march import AOV_CHANNELS, march, pinhole_ray, resolve
 
-    texs = tuple(x for x in (field.texture(g) for g in ("sigma", "albedo", "roughness", "normal")) if x is not None)
+    texs = field.textures()
     occ = field.occupancy_array()
     key = (mi.variant(), id(field), names) + tuple(id(x) for x in texs) + (id(occ),)
     hit = _FROZEN_AOVS.get(key)

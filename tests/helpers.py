@@ -4,6 +4,41 @@ import trimesh
 from scipy.spatial import cKDTree
 
 
+#: The lights of :func:`sphere_fit_data`.
+SPHERE_LIGHTS = [{"type": "directional", "direction": [-0.4, -1.0, -0.3], "irradiance": [3.0] * 3},
+                 {"type": "constant", "radiance": [0.3] * 3}]
+
+
+def sphere_fit_data(radius: float = 0.6, views: int = 8, res: int = 24):
+    """A tiny in-memory FitData: a diffuse sphere under :data:`SPHERE_LIGHTS`, path-traced.
+
+    Returns ``(data, lights)``.
+    """
+    import mitsuba as mi
+
+    from npr_mi.data import sphere_cameras
+    from npr_mi.fit import FitData, field_box
+
+    lights = SPHERE_LIGHTS
+    cams = sphere_cameras(views, 4.0, np.radians(40), res, seed=2)
+    scene = mi.load_dict({
+        "type": "scene",
+        "obj": {"type": "sphere", "radius": radius,
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.4, 0.3]}}},
+        "sun": {"type": "directional", "direction": lights[0]["direction"],
+                "irradiance": {"type": "rgb", "value": [3.0] * 3}},
+        "amb": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3] * 3}},
+        "integrator": {"type": "path", "max_depth": 2, "hide_emitters": True},
+    })
+    imgs = []
+    for c in cams:
+        img = np.array(mi.render(scene, sensor=c.sensor(spp=4)), np.float32)
+        a = img[..., 3:4]
+        imgs.append(np.concatenate([np.where(a > 1e-4, img[..., :3] / np.maximum(a, 1e-4), 0.0), a], -1))
+    lo, hi = field_box(([-radius] * 3, [radius] * 3), margin=1.0)
+    return FitData(cams, np.stack(imgs), lights, lo, hi, diffuse_only=True), lights
+
+
 def sphere_dataset(root, config, radius: float = 0.8):
     """Render the sphere scene of :func:`sphere_scene_xml` into ``root/ds`` (no line maps)."""
     from npr_mi.data import make_dataset

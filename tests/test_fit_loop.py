@@ -7,36 +7,20 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from npr_mi.data import sphere_cameras
-from npr_mi.fit import FitData, field_box, fit, fit_field
+from npr_mi.fit import FitData, fit, fit_field
 from npr_mi.fit.checkpoint import CHECKPOINT_VERSION, checkpoint_path, load_checkpoint, save_checkpoint
 from npr_mi.fit.config import LossWeights, preset
 from npr_mi.fit.hull import hull_mask, visual_hull
 
+from helpers import SPHERE_LIGHTS, sphere_fit_data
+
 RADIUS = 0.6
-LIGHTS = [{"type": "directional", "direction": [-0.4, -1.0, -0.3], "irradiance": [3.0] * 3},
-          {"type": "constant", "radiance": [0.3] * 3}]
+LIGHTS = SPHERE_LIGHTS
 
 
 @pytest.fixture(scope="module")
 def data():
-    cams = sphere_cameras(8, 4.0, np.radians(40), 24, seed=2)
-    scene = mi.load_dict({
-        "type": "scene",
-        "obj": {"type": "sphere", "radius": RADIUS,
-                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.4, 0.3]}}},
-        "sun": {"type": "directional", "direction": LIGHTS[0]["direction"],
-                "irradiance": {"type": "rgb", "value": [3.0] * 3}},
-        "amb": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3] * 3}},
-        "integrator": {"type": "path", "max_depth": 2, "hide_emitters": True},
-    })
-    imgs = []
-    for c in cams:
-        img = np.array(mi.render(scene, sensor=c.sensor(spp=4)), np.float32)
-        a = img[..., 3:4]
-        imgs.append(np.concatenate([np.where(a > 1e-4, img[..., :3] / np.maximum(a, 1e-4), 0.0), a], -1))
-    lo, hi = field_box(([-RADIUS] * 3, [RADIUS] * 3), margin=1.0)
-    return FitData(cams, np.stack(imgs), LIGHTS, lo, hi, diffuse_only=True)
+    return sphere_fit_data(RADIUS)[0]
 
 
 def _tiny(**kw):

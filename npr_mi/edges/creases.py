@@ -237,7 +237,7 @@ _FROZEN_SIZE = 6
 
 def _frozen_response(field, mode, dirs, along):
     """The frozen response kernel of ``field`` for one normal source (kept for a few fields)."""
-    texs = tuple(x for x in (field.texture(g) for g in ("sigma", "normal")) if x is not None)
+    texs = field.textures()
     key = (mi.variant(), id(field), mode, dirs, along) + tuple(id(x) for x in texs)
     hit = _FROZEN.get(key)
     if hit is None:

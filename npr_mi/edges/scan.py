@@ -284,12 +284,12 @@ def occupied_box(field, threshold: float, strict: bool = False):
     Voxel centres with σ >= threshold (``>`` if ``strict``), padded by one voxel (a trilinear value is
     a convex combination of the 8 surrounding centres).  Returns ``None`` when no voxel qualifies.
     """
-    s = field.sigma
+    s = field.lattice_sigma()  # the band's lattice where the field has one
     m = (s > threshold) if strict else (s >= threshold)
     m &= np.isfinite(s)
     if not m.any():
         return None
-    vs = field.voxel_size
+    vs = field.lattice_voxel_size
     idx = []
     for ax in (2, 1, 0):  # storage axes of world x, y, z
         other = tuple(a for a in range(3) if a != ax)
@@ -323,7 +323,7 @@ def occupied_blocks(field, threshold: float, strict: bool = False, block: int | 
     from scipy import ndimage
 
     block = BLOCK_VOXELS if block is None else int(block)
-    s = field.sigma
+    s = field.lattice_sigma()
     m = ((s > threshold) if strict else (s >= threshold)) & np.isfinite(s)
     m = ndimage.binary_dilation(m, structure=np.ones((3, 3, 3), bool))
     pad = [(0, (-n) % block) for n in m.shape]
@@ -372,7 +372,7 @@ def _march(field, o, d, i0, i1, t0, step, n_words, cfg, ell, blocks=None):
 
     if blocks is not None:
         bocc, (bz, by, bx) = blocks
-        bsize = field.voxel_size * BLOCK_VOXELS  # world x, y, z
+        bsize = field.lattice_voxel_size * BLOCK_VOXELS  # world x, y, z
         blo = mi.ScalarPoint3f(np.asarray(field.bbox_min, np.float64).tolist())
         bcell = mi.ScalarVector3f(bsize.tolist())
         binv = mi.ScalarVector3f((1.0 / bsize).tolist())
@@ -542,7 +542,7 @@ def scan(field, camera_or_sensor, mode: str | None = None, sigma_min: float | No
     cfg = resolve_config(config.validate(), field)
     o, d, h, w = _view_rays(camera_or_sensor)
     n = h * w
-    vox = float(np.min(field.voxel_size))
+    vox = float(np.min(field.lattice_voxel_size))
     if not cfg.skip_empty:
         box = (field.bbox_min, field.bbox_max)
     elif cfg.mode == "sigma":

@@ -110,8 +110,9 @@ def field_mesh(field: Field, level: float | str = "auto") -> tuple[np.ndarray, n
     """
     from skimage.measure import marching_cubes
 
-    sigma = np.nan_to_num(field.sigma.astype(np.float64), nan=0.0, posinf=np.finfo(np.float32).max)
-    lvl = auto_level(sigma, field.voxel_size, fitted=is_fitted(field)) if level == "auto" else float(level)
+    # the finest lattice: the band's where the field has one
+    sigma = np.nan_to_num(field.lattice_sigma().astype(np.float64), nan=0.0, posinf=np.finfo(np.float32).max)
+    lvl = auto_level(sigma, field.lattice_voxel_size, fitted=is_fitted(field)) if level == "auto" else float(level)
     if not np.isfinite(lvl) or lvl <= 0:
         raise ValueError(f"level: must be 'auto' or a positive density, got {level!r}")
     if not (sigma.min() < lvl < sigma.max()) and not (sigma.max() > lvl):
@@ -121,7 +122,7 @@ def field_mesh(field: Field, level: float | str = "auto") -> tuple[np.ndarray, n
     padded = np.pad(sigma, 1, mode="constant", constant_values=0.0)
     verts_zyx, faces, _, _ = marching_cubes(padded, level=lvl, allow_degenerate=False)
     idx_xyz = verts_zyx[:, ::-1] - 1.0  # back to unpadded voxel indices, (x, y, z)
-    verts = field.bbox_min + (idx_xyz + 0.5) * field.voxel_size
+    verts = field.bbox_min + (idx_xyz + 0.5) * field.lattice_voxel_size
     # gradient_direction="descent" (skimage's default) orients faces outwards, towards lower σ
     faces = faces.astype(np.int64)
     colors = _albedo_at(field, verts)

@@ -18,6 +18,13 @@ grid by :func:`sanitize_sigma` when its texture is built, a bound tensor by
 finite gradients (a NaN texel reads as 0, +inf as :data:`SIGMA_MAX`), and the
 interpolation itself is the texture's plain trilinear lookup.
 
+The sparse surface band (:mod:`npr_mi.field.band`, :attr:`Field.band`): a lattice finer than the
+dense grids, stored only in bricks around the surface.  Its σ is a *residual*: in its bricks
+σ = sanitised(σ_dense(p) + r(p)) with ``r`` the band's trilinear lattice value (a band of
+zeros is exactly the dense field, at any lattice ratio); its albedo and normal grids, where
+present, replace the dense ones in its bricks.  Everywhere else the dense grids answer; steps, finite differences and scan slices use
+:attr:`Field.lattice_voxel_size`, and bounds and export read :meth:`Field.lattice_sigma`.
+
 Lookup accounting: every σ/albedo/roughness/normal lookup traced into a
 kernel increments ``Field.lookups[name]`` (a ``collections.Counter``).  A
 symbolic loop traces its body once, so the counts say which lookups a kernel
@@ -68,6 +75,11 @@ def clamp_sigma(v):
     ``dr.fmax`` maps NaN to 0 (``dr.maximum`` would keep it); +inf becomes :data:`SIGMA_MAX`.
     """
     return dr.minimum(dr.fmax(v, 0.0), SIGMA_MAX)
+
+
+def clamp_residual(v):
+    """The band's σ residual on Dr.Jit values: NaN → 0, clamped to ``[−SIGMA_MAX, SIGMA_MAX]``."""
+    return dr.clip(dr.select(dr.isnan(v), 0.0, v), -SIGMA_MAX, SIGMA_MAX)
 
 
 def ray_box(bbox_min, bbox_max, o, d):
@@ -128,6 +140,10 @@ class Field:
         (see :mod:`npr_mi.field.occupancy` and :meth:`update_occupancy`).
     meta : dict
         Free-form, JSON-serialisable provenance (fit config, dataset hash, ...).
+    band : Band, optional
+        The sparse surface band (:class:`npr_mi.field.band.Band`): a finer lattice in the
+        bricks around the surface: a residual added to σ there, and albedo and normals that
+        replace the dense grids' there (``band.grids`` says which it holds).
 
     Notes
     -----
@@ -143,6 +159,7 @@ class Field:
     normal: np.ndarray | None = None
     occupancy: np.ndarray | None = None
     meta: dict = dc_field(default_factory=dict)
+    band: object = None
 
     def __post_init__(self):
         self.bbox_min = np.asarray(self.bbox_min, dtype=np.float64).reshape(3)
@@ -161,6 +178,11 @@ class Field:
                 raise ValueError(f"occupancy: expected a (Zo, Yo, Xo) grid, got shape {occ.shape}")
             self.occupancy = occ.astype(bool)
         self.meta = dict(self.meta or {})
+        if self.band is not None:
+            from .band import Band
+
+            if not isinstance(self.band, Band):
+                raise ValueError(f"band: expected a Band, got {type(self.band).__name__}")
         self._tex = {}
         self._bound = {}
         self._occ = {}
@@ -187,6 +209,45 @@ class Field:
         """Length of the box diagonal (the longest chord of any ray)."""
         return float(np.linalg.norm(self.extent))
 
+    @property
+    def lattice_voxel_size(self) -> np.ndarray:
+        """Side lengths of the finest voxels the field resolves: the band's where it has one.
+
+        Steps along rays, finite differences and scan slices use it.
+        """
+        if self.band is not None and "sigma" in self.band.grids:
+            return self.extent / np.array(self.band.shape[::-1], dtype=np.float64)
+        return self.voxel_size
+
+    def lattice_sigma(self) -> np.ndarray:
+        """σ on the finest lattice the field resolves, as a dense numpy (Z, Y, X) array.
+
+        Without a band: the sanitised σ grid.  With one: the dense grid's trilinear σ at the
+        band's lattice points plus, in its bricks, the band's residual
+        (cached until :meth:`invalidate`; memory ``4·Zf·Yf·Xf`` bytes, transient).  Voxel sizes
+        :attr:`lattice_voxel_size`.  Bounds (the scan's occupied box and blocks) and export read it.
+        """
+        if self.band is None or "sigma" not in self.band.grids:
+            return sanitize_sigma(self.sigma)
+        key = ("lattice_sigma", mi.variant())
+        hit = self._occ.get(key)
+        if hit is None or hit[0] is not self.sigma:
+            Z, Y, X = self.band.shape
+            axes = [((np.arange(n) + 0.5) / n).astype(np.float32) for n in (X, Y, Z)]
+            out = np.empty((Z, Y, X), np.float32)
+            tex = self.texture("sigma")
+            L = max(1, min(Z, (1 << 22) // (Y * X)))  # layers per chunk: no lattice-sized Dr.Jit arrays
+            with dr.suspend_grad():
+                for k0 in range(0, Z, L):
+                    zz, yy, xx = np.meshgrid(axes[2][k0:k0 + L], axes[1], axes[0], indexing="ij")
+                    u = mi.Point3f(mi.Float(aligned(xx.ravel())), mi.Float(aligned(yy.ravel())),
+                                   mi.Float(aligned(zz.ravel())))
+                    out[k0:k0 + L] = np.array(tex.eval(u)[0], np.float32).reshape(zz.shape)
+            dense = self.band.to_dense("sigma", out, add=True)
+            hit = (self.sigma, sanitize_sigma(dense))
+            self._occ[key] = hit
+        return hit[1]
+
     def voxel_centers(self) -> np.ndarray:
         """World positions of the voxel centres, (Z, Y, X, 3) as (x, y, z)."""
         nx, ny, nz = self.resolution
@@ -200,8 +261,15 @@ class Field:
         import copy
 
         cp = lambda a: None if a is None else np.array(a, copy=True)  # noqa: E731
+        band = None
+        if self.band is not None:
+            from .band import Band
+
+            b = self.band
+            band = Band(b.index.copy(), b.shape, {k: v.copy() for k, v in b.grids.items()}, b.brick)
         return Field(self.bbox_min.copy(), self.bbox_max.copy(), cp(self.sigma), cp(self.albedo),
-                     cp(self.roughness), cp(self.normal), cp(self.occupancy), copy.deepcopy(self.meta))
+                     cp(self.roughness), cp(self.normal), cp(self.occupancy), copy.deepcopy(self.meta),
+                     band=band)
 
     def invalidate(self) -> None:
         """Drop cached Dr.Jit textures and bindings (after editing a numpy grid)."""
@@ -234,24 +302,33 @@ class Field:
         step, so it binds without adding a node to the AD graph).
         ``bind(name, None)`` removes the binding.
         """
-        if name not in GRIDS:
-            raise ValueError(f"name: unknown grid {name!r} (expected one of {', '.join(GRIDS)})")
+        base = name[5:] if name.startswith("band_") else name
+        if base not in GRIDS or (base != name and base == "roughness"):
+            raise ValueError(f"name: unknown grid {name!r} (expected one of {', '.join(GRIDS)}, "
+                             "or band_sigma, band_albedo, band_normal)")
         key = (name, mi.variant())
         self._tex.pop(key, None)
         if tensor is None:
             self._bound.pop(key, None)
             return
         shape = tuple(tensor.shape)
-        ch = GRIDS[name] or 1
+        ch = GRIDS[base] or 1
         if len(shape) != 4 or shape[-1] != ch:
             raise ValueError(f"{name}: expected a (Z, Y, X, {ch}) tensor, got shape {shape}")
+        if base != name and (self.band is None or shape != self.band.atlas_shape(ch)):
+            raise ValueError(f"{name}: the field has no band of atlas shape {shape}")
         if name == "sigma" and not sanitized:
             tensor = clamp_sigma(tensor)
+        elif name == "band_sigma" and not sanitized:
+            tensor = clamp_residual(tensor)
         self._bound[key] = mi.Texture3f(tensor, use_accel=False, filter_mode=dr.FilterMode.Linear,
                                         wrap_mode=dr.WrapMode.Clamp)
 
     def has(self, name: str) -> bool:
         """Whether grid ``name`` is present (as a numpy array or a bound tensor)."""
+        if name.startswith("band_"):
+            return (name, mi.variant()) in self._bound or (
+                self.band is not None and name[5:] in self.band.grids)
         return (name, mi.variant()) in self._bound or getattr(self, name, None) is not None
 
     def texture(self, name: str) -> mi.Texture3f | None:
@@ -264,11 +341,17 @@ class Field:
         if key in self._bound:
             return self._bound[key]
         if key not in self._tex:
-            a = getattr(self, name)
+            if name.startswith("band_"):
+                a = None if self.band is None else self.band.grids.get(name[5:])
+            else:
+                a = getattr(self, name)
             if a is None:
                 return None
             if name == "sigma":
                 a = sanitize_sigma(a)
+            elif name == "band_sigma":
+                a = np.clip(np.nan_to_num(np.asarray(a, np.float32), nan=0.0, posinf=SIGMA_MAX,
+                                          neginf=-SIGMA_MAX), -SIGMA_MAX, SIGMA_MAX)
             else:
                 a = np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
             if a.ndim == 3:
@@ -277,6 +360,32 @@ class Field:
                                           use_accel=False, filter_mode=dr.FilterMode.Linear,
                                           wrap_mode=dr.WrapMode.Clamp)
         return self._tex[key]
+
+    def textures(self) -> tuple:
+        """Every texture the field's lookups read (dense grids, band atlases) and the band's
+        brick index: the inputs of a frozen kernel over the field."""
+        names = ("sigma", "albedo", "roughness", "normal", "band_sigma", "band_albedo", "band_normal")
+        out = tuple(t for t in (self.texture(n) for n in names) if t is not None)
+        idx = self.band_index()
+        return out + ((idx,) if idx is not None else ())
+
+    def band_index(self) -> mi.Int32 | None:
+        """The band's brick index (flat ``mi.Int32``, x fastest), or ``None`` without a band."""
+        if self.band is None:
+            return None
+        key = ("band_index", mi.variant())
+        if key not in self._occ:
+            self._occ[key] = mi.Int32(aligned(np.ascontiguousarray(self.band.index, np.int32).ravel()))
+        return self._occ[key]
+
+    def _band_split(self, name: str, u: mi.Point3f, active):
+        """``(band texture, in_band, atlas coords)`` of grid ``name`` at texture points ``u``,
+        or ``None`` when the band does not refine that grid."""
+        tex = self.texture("band_" + name) if self.band is not None else None
+        if tex is None:
+            return None
+        in_band, ua = self.band.locate(u, self.band_index())
+        return tex, mi.Bool(active) & in_band, ua
 
     def grid_shape(self, name: str) -> tuple[int, int, int] | None:
         """(Z, Y, X) of grid ``name`` (bound tensor or numpy), or ``None``."""
@@ -300,12 +409,35 @@ class Field:
 
         The texels are sanitised already (see :meth:`texture` and :meth:`bind`), so the
         value is the texture's own trilinear lookup; the gradient comes from the eight
-        texels of the same cell.
+        texels of the same cell.  In the band's bricks the band's lattice answers.
         """
-        tex = self.texture("sigma")
+        split = self._band_split("sigma", u, active)
+        if split is None:
+            return self._trilinear(self.texture("sigma"), u, active, with_grad)
+        tex_b, in_b, ua = split
+        v0, g0 = self._trilinear(self.texture("sigma"), u, active, with_grad)
+        v1, g1 = self._trilinear(tex_b, ua, in_b, with_grad, scale=self.band.shape)
+        v = clamp_sigma(v0 + v1)  # the residual: one σ rule for the sum
+        if not with_grad:
+            return dr.select(in_b, v, v0), None
+        zf, yf, xf = self.band.shape  # the clamped border: σ is constant along the axis there
+        g1 = mi.Vector3f(*(dr.select((c * n - 0.5 >= 0.0) & (c * n - 0.5 <= n - 1.0), g, 0.0)
+                           for g, c, n in zip(g1, u, (xf, yf, zf))))
+        g = dr.select((v > 0.0) & (v < SIGMA_MAX), g0 + g1, 0.0)
+        return dr.select(in_b, v, v0), dr.select(in_b, g, g0)
+
+    @staticmethod
+    def _trilinear(tex, u: mi.Point3f, active, with_grad: bool, scale=None):
+        """Trilinear lookup of channel 0 of ``tex`` at ``u`` and (``with_grad``) its gradient.
+
+        The gradient is per unit of texture coordinate ``u`` — or, with ``scale`` (a lattice
+        shape (Z, Y, X)), per unit of the coordinate over which that lattice spans the box
+        (a band atlas: ``scale`` is the band's lattice shape).
+        """
         if not with_grad:
             return tex.eval(u, active=active)[0], None
         zr, yr, xr = (int(s) for s in tex.shape[:3])
+        zs, ys, xs = (zr, yr, xr) if scale is None else (int(s) for s in scale)
         c = [t[0] for t in tex.eval_fetch(u, active=active)]  # order: bit0 x, bit1 y, bit2 z
         pos = mi.Vector3f(u.x * xr, u.y * yr, u.z * zr) - 0.5
         f = pos - dr.floor(pos)
@@ -318,11 +450,11 @@ class Field:
         c0 = dr.lerp(c00, c10, fy)
         c1 = dr.lerp(c01, c11, fy)
         value = dr.lerp(c0, c1, fz)
-        gz = (c1 - c0) * zr
-        gy = dr.lerp(c10 - c00, c11 - c01, fz) * yr
+        gz = (c1 - c0) * zs
+        gy = dr.lerp(c10 - c00, c11 - c01, fz) * ys
         gx0 = dr.lerp(c[1] - c[0], c[3] - c[2], fy)
         gx1 = dr.lerp(c[5] - c[4], c[7] - c[6], fy)
-        gx = dr.lerp(gx0, gx1, fz) * xr
+        gx = dr.lerp(gx0, gx1, fz) * xs
         return value, mi.Vector3f(gx, gy, gz)
 
     def eval_sigma(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Float:
@@ -349,18 +481,30 @@ class Field:
 
         Gradients below the round-off of the spline weights
         (``max|∂σ|·voxel <= 1e-5·σ``, e.g. in constant-density regions) are
-        returned as exactly 0, so normals there take their fallback.
+        returned as exactly 0, so normals there take their fallback.  In the band's
+        bricks (whose tiles hold no cubic stencil) the residual adds its trilinear gradient.
         """
         self.lookups["sigma_cubic"] += 1
         active = mi.Bool(active) & self.inside(p)
-        v, g = self.texture("sigma").eval_cubic_grad(self.to_local(p), active=active)
+        u = self.to_local(p)
+        split = self._band_split("sigma", u, active)
+        coarse = active
+        v, g = self.texture("sigma").eval_cubic_grad(u, active=coarse)
         ext = [float(e) for e in self.extent]  # the gradient comes per unit texture coordinate
         g = mi.Vector3f(g[0][0] / ext[0], g[0][1] / ext[1], g[0][2] / ext[2])
         g = dr.select(dr.isfinite(g), g, 0.0)
         vox = float(np.min(self.extent / np.array(self.grid_shape("sigma")[::-1], dtype=np.float64)))
         v = clamp_sigma(dr.abs(v[0]))
         flat = dr.max(dr.abs(g)) * vox <= 1e-5 * v
-        return dr.select(active & ~flat, g, 0.0)
+        if split is not None:
+            tex_b, in_b, ua = split
+            vb, gb = self._trilinear(tex_b, ua, in_b, True, scale=self.band.shape)
+            inv_ext = mi.ScalarVector3f((1.0 / self.extent).tolist())
+            gb = dr.select(dr.isfinite(gb), gb * inv_ext, 0.0)
+            g = dr.select(in_b, g + gb, g)
+            v = dr.select(in_b, clamp_sigma(v + vb), v)
+            flat = dr.max(dr.abs(g)) * vox <= 1e-5 * v
+        return dr.select(coarse & ~flat, g, 0.0)
 
     def eval_albedo(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Color3f:
         """Linear RGB albedo in [0, 1] (0.8 grey when the field has no albedo grid)."""
@@ -368,8 +512,18 @@ class Field:
         if tex is None:
             return mi.Color3f(0.8)
         self.lookups["albedo"] += 1
-        v = tex.eval(self.to_local(p), active=active)
+        v = self._eval3("albedo", tex, self.to_local(p), active)
         return dr.clip(mi.Color3f(dr.fmax(v[0], 0.0), dr.fmax(v[1], 0.0), dr.fmax(v[2], 0.0)), 0.0, 1.0)
+
+    def _eval3(self, name: str, tex, u: mi.Point3f, active):
+        """Trilinear 3-channel lookup of grid ``name``: the band's lattice in its bricks."""
+        split = self._band_split(name, u, active)
+        if split is None:
+            return tex.eval(u, active=active)
+        tex_b, in_b, ua = split
+        v0 = tex.eval(u, active=mi.Bool(active) & ~in_b)
+        v1 = tex_b.eval(ua, active=in_b)
+        return [dr.select(in_b, b, a) for a, b in zip(v0, v1)]
 
     def eval_roughness(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Float:
         """Roughness in [0, 1] (1 when the field has no roughness grid)."""
@@ -385,7 +539,7 @@ class Field:
         if tex is None:
             return mi.Vector3f(0.0)
         self.lookups["normal"] += 1
-        v = tex.eval(self.to_local(p), active=active)
+        v = self._eval3("normal", tex, self.to_local(p), active)
         n = mi.Vector3f(v[0], v[1], v[2])
         return dr.select(dr.isfinite(n), n, 0.0)
 

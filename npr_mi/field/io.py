@@ -77,6 +77,13 @@ def save_field(field: Field, path, compress: bool = True) -> Path:
         a = getattr(field, name)
         if a is not None:
             arrays[name] = np.ascontiguousarray(a, dtype=bool if name == "occupancy" else np.float32)
+    if field.band is not None:
+        b = field.band
+        arrays["band_index"] = np.ascontiguousarray(b.index, np.int32)
+        arrays["band_shape"] = np.asarray(b.shape, np.int64)
+        arrays["band_brick"] = np.array(b.brick, np.int64)
+        for k, v in b.grids.items():
+            arrays["band_" + k] = np.ascontiguousarray(v, np.float32)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             (np.savez_compressed if compress else np.savez)(fh, **arrays)
@@ -109,6 +116,7 @@ def load_field(path) -> Field:
             if missing:
                 raise FieldFileError(f"field file {path}: missing arrays {', '.join(missing)}")
             data = {k: np.array(z[k]) for k in keys if k in _GRIDS or k.startswith("bbox")}
+            band = {k[5:]: np.array(z[k]) for k in keys if k.startswith("band_")}
             meta_txt = str(z["meta"][()]) if "meta" in keys else "{}"
     except FieldFileError:
         raise
@@ -124,7 +132,16 @@ def load_field(path) -> Field:
     except ValueError as e:
         raise FieldFileError(f"field file {path}: bad meta ({e})") from None
     try:
+        bnd = None
+        if band:
+            from .band import BAND_GRIDS, Band
+
+            for k in ("index", "shape", "brick"):
+                if k not in band:
+                    raise ValueError(f"band: missing array band_{k}")
+            bnd = Band(band["index"], tuple(int(n) for n in band["shape"]),
+                       {k: v for k, v in band.items() if k in BAND_GRIDS}, int(band["brick"]))
         return Field(data["bbox_min"], data["bbox_max"], data["sigma"], data.get("albedo"),
-                     data.get("roughness"), data.get("normal"), data.get("occupancy"), meta)
+                     data.get("roughness"), data.get("normal"), data.get("occupancy"), meta, band=bnd)
     except ValueError as e:
         raise FieldFileError(f"field file {path}: {str(e).splitlines()[0]}") from None

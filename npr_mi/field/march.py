@@ -152,7 +152,7 @@ def split_channels(image, aovs, offset: int = 4) -> dict[str, np.ndarray]:
 
 def default_step(field) -> float:
     """Default march step: half the smallest σ voxel side."""
-    return 0.5 * float(np.min(field.voxel_size))
+    return 0.5 * float(np.min(field.lattice_voxel_size))
 
 
 def check_step(field, step) -> float:
@@ -260,6 +260,7 @@ def march(field, o: mi.Point3f, d: mi.Vector3f, aovs=AOVS, step=None, tmax=None,
 
     grids = ["sigma"] + (["albedo"] if want_a else []) + (["roughness"] if want_r else []) + \
         (["normal"] if mode == "grid" else [])
+    grids += ["band_" + g for g in grids if g != "roughness"]
     if max_iterations is None and _grad_enabled(field, grids):
         max_iterations = int(math.ceil(field.diagonal / step)) + 2
 

@@ -124,30 +124,32 @@ def normal_blur_voxels(blur64: float, res: int) -> float:
     return float(blur64) * int(res) / 64.0
 
 
-def blurred_occupancy(sigma: np.ndarray, blur: float, sigma_sat: float | None = None):
+def blurred_occupancy(sigma: np.ndarray, blur: float, sigma_sat: float | None = None, dtype=np.float64):
     """``G = G_blur * o`` with ``o = min(σ/σ_sat, 1)`` (σ itself without ``sigma_sat``), and its gradient.
 
-    σ is sanitised first (NaN reads as 0, values clamped to ``[0, SIGMA_MAX]``).
+    σ is sanitised first (NaN reads as 0, values clamped to ``[0, SIGMA_MAX]``).  ``dtype``
+    (float64, or float32 for a lattice as large as the band's) is the precision of the work.
 
     Returns
     -------
-    G : (Z, Y, X) float64 array
-    grad : (Z, Y, X, 3) float64 array
+    G : (Z, Y, X) array of ``dtype``
+    grad : (Z, Y, X, 3) array of ``dtype``
         ``∇G`` as (x, y, z) per voxel (``np.gradient``, voxel units).
     """
     if blur < 0:
         raise ValueError(f"blur: must be >= 0, got {blur}")
     if sigma_sat is not None and not sigma_sat > 0:
         raise ValueError(f"sigma_sat: must be > 0, got {sigma_sat}")
-    s = np.nan_to_num(np.asarray(sigma, np.float64), nan=0.0, posinf=SIGMA_MAX, neginf=0.0)
-    s = np.clip(s, 0.0, SIGMA_MAX) if sigma_sat is None else np.clip(s / sigma_sat, 0.0, 1.0)
+    s = np.nan_to_num(np.asarray(sigma, dtype), nan=0.0, posinf=SIGMA_MAX, neginf=0.0)
+    s = np.clip(s, 0.0, SIGMA_MAX) if sigma_sat is None else np.clip(s / dtype(sigma_sat), 0.0, 1.0)
     if blur > 0:
         s = ndimage.gaussian_filter(s, blur, mode="nearest")
     gz, gy, gx = np.gradient(s)
     return s, np.stack([gx, gy, gz], axis=-1)
 
 
-def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = None) -> np.ndarray:
+def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = None,
+                     dtype=np.float64) -> np.ndarray:
     """Normal grid ``−∇(G_blur * o) / |∇(G_blur * o)|`` of the occupancy ``o = min(σ/σ_sat, 1)``.
 
     Parameters
@@ -158,6 +160,8 @@ def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = N
         Standard deviation of the Gaussian, in voxels (0: no blur).
     sigma_sat : float, optional
         Density at which a voxel counts as fully occupied; ``None`` differentiates σ itself.
+    dtype : numpy float type
+        Precision of the blur and gradient (float32 halves the memory, for the band's lattice).
 
     Returns
     -------
@@ -173,7 +177,7 @@ def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = N
     smooth surfaces against rounded creases.  Where the gradient vanishes the entry is zero
     (renderers then fall back to −d).
     """
-    _, g = blurred_occupancy(sigma, blur, sigma_sat)
+    _, g = blurred_occupancy(sigma, blur, sigma_sat, dtype)
     n = np.linalg.norm(g, axis=-1, keepdims=True)
     tiny = 1e-6 if sigma_sat is None else 1e-9
     out = np.where(n > tiny, -g / np.maximum(n, tiny), 0.0)

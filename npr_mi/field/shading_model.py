@@ -41,7 +41,7 @@ from .sh import sh_count, sh_irradiance
 SPEC_COS_MAX = 8.0
 
 #: Field grids a model's parameters may bind (everything else is a light parameter).
-GRID_PARAMS = ("sigma", "albedo", "roughness", "normal")
+GRID_PARAMS = ("sigma", "albedo", "roughness", "normal", "band_sigma", "band_albedo", "band_normal")
 
 
 def normalize_lights(lights) -> list[dict]:
@@ -175,7 +175,8 @@ class ShadingModel:
 
     @property
     def voxel_size(self) -> np.ndarray:
-        return self.field.voxel_size
+        """The finest voxels of the field (:attr:`Field.lattice_voxel_size`): steps and offsets."""
+        return self.field.lattice_voxel_size
 
     @property
     def bbox_min(self) -> np.ndarray:
@@ -335,7 +336,7 @@ class ShadingModel:
             ax = [lo[a] + (np.arange(R) + 0.5) / R * ext[a] for a in range(3)]
             zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
             p = mi.Point3f(mi.Float(xx.ravel()), mi.Float(yy.ravel()), mi.Float(zz.ravel()))
-            step = float(np.min(self.voxel_size))
+            step = float(np.min(self.field.voxel_size))  # the dense grid's voxels (shadows are coarse)
             for key in keys:
                 if key == "sun":
                     l, _ = self._sun()

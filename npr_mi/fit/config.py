@@ -17,7 +17,7 @@ import json
 from dataclasses import dataclass, field as dc_field
 
 #: Preset names, in the column order of :data:`PRESET_TABLE`.
-PRESETS = ("fast", "default", "quality", "baseline", "baseline-fast")
+PRESETS = ("fast", "default", "quality", "baseline", "baseline-fast", "fine")
 
 
 @dataclass
@@ -119,6 +119,19 @@ class FitConfig:
     samples shaded with the field's normal grid (the smoothed occupancy's, see ``normal_grid_blur``)
     instead of σ's finite differences, and albedo and roughness fitted again to the photometric
     loss, so that they agree with the normals every renderer uses.  0: no refinement."""
+    band_factor: int = 0
+    """After the last grid stage, a stage of ``band_iterations`` steps that refines σ (and, with
+    ``band_albedo``, the albedo) on
+    a lattice this many times finer, stored only in the bricks around the surface (the sparse
+    band, :mod:`npr_mi.field.band`); the refinement stage then shades with the band's normals.
+    0: no band."""
+    band_iterations: int = 100
+    """Steps of the band stage (with ``band_factor`` > 0)."""
+    band_albedo: bool = False
+    """Also refine the albedo on the band's lattice (off: the band refines σ, and the albedo grid
+    goes on being fitted at the last grid resolution)."""
+    band_normal_blur: float = 0.75
+    """Blur of the band's normal grid, in voxels of a 64³ grid (as ``normal_grid_blur``)."""
     lr_normal: float = 0.0
     """Adam learning rate of the normal grid in the refinement stage; 0 keeps it fixed (no gradient
     work).  Above 0 the grid is learned (TensoIR-style), held near its start by ``weights.normal_prior``."""
@@ -179,6 +192,12 @@ class FitConfig:
             raise ValueError(f"batch_rays: must be >= 1, got {self.batch_rays}")
         if self.refine_iterations < 0:
             raise ValueError(f"refine_iterations: must be >= 0, got {self.refine_iterations}")
+        if self.band_factor not in (0, 2, 4):
+            raise ValueError(f"band_factor: must be 0 (no band), 2 or 4, got {self.band_factor}")
+        if self.band_iterations < 0:
+            raise ValueError(f"band_iterations: must be >= 0, got {self.band_iterations}")
+        if not self.band_normal_blur > 0:
+            raise ValueError(f"band_normal_blur: must be > 0, got {self.band_normal_blur}")
         if self.refine_iterations > 0 and self.normal_grid_blur <= 0:
             raise ValueError("refine_iterations: needs normal_grid_blur > 0 (the grid it starts from)")
         if not self.normal_sigma_sat > 0:
@@ -288,7 +307,8 @@ _FIELD_TYPES = {
     "lr_sigma": float, "lr_albedo": float, "lr_roughness": float, "lr_light": float,
     "lr_decay_per_stage": float, "step_scale": float, "sigma_init": float, "hull_threshold": float,
     "hull_carve": bool, "normal_grid_blur": float, "normal_sigma_sat": float,
-    "refine_iterations": int, "lr_normal": float, "specular": bool, "fixed_f0": float,
+    "refine_iterations": int, "band_factor": int, "band_iterations": int, "band_albedo": bool,
+    "band_normal_blur": float, "lr_normal": float, "specular": bool, "fixed_f0": float,
     "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool, "background": "floats",
     "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "plateau": float,
     "plateau_window": int, "frozen": "strs",
@@ -316,6 +336,10 @@ PRESET_TABLE = {
     "normal_grid_blur":     (0.75,          0.75,              0.75, 0.75, 0.75),
     "normal_sigma_sat":     (20.0,          20.0,              20.0, 20.0, 20.0),
     "refine_iterations":    (0,             60,                150, 60, 0),
+    "band_factor":          (0,             0,                 0, 0, 0),
+    "band_iterations":      (100,           100,               100, 100, 100),
+    "band_albedo":          (False,         False,             False, False, False),
+    "band_normal_blur":     (0.75,          0.75,              0.75, 0.75, 0.75),
     "lr_normal":            (0.0,           0.0,               0.0, 0.0, 0.0),
     "specular":             (True,          True,              True, True, True),
     "fixed_f0":             (0.04,          0.04,              0.04, 0.04, 0.04),
@@ -343,6 +367,10 @@ PRESET_TABLE = {
     "weights.albedo_shading": (10.0,        10.0,              10.0, 0.0, 0.0),
 }
 
+#: The last column, ``fine``: the default preset with the sparse surface band (``band_factor`` 2).
+_FINE = {"band_factor": 2}
+PRESET_TABLE = {k: v + (_FINE.get(k, v[1]),) for k, v in PRESET_TABLE.items()}
+
 _PURPOSE = {
     "fast": "previews and tests of the pipeline: two stages up to 64³, fewer rays per step, "
             "no shading-refinement stage",
@@ -351,6 +379,8 @@ _PURPOSE = {
     "baseline": "the default schedule before the marches were clipped to the occupied cells and "
                 "the stages shortened, kept as the reference of benchmarks/fit_speed.py",
     "baseline-fast": "the fast schedule of that time, the reference of the fast preset",
+    "fine": "as default, then a stage on a 256³ lattice stored only around the surface (the sparse "
+            "band): small parts, thin gaps and interior contours, about twice the fit time",
 }
 
 

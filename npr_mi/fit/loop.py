@@ -18,8 +18,16 @@ Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
    those texels — the same values and σ gradients as over the whole chord and grid;
 4. a checkpoint (atomic) of the stage result.
 
-After the grid stages, an optional shading-refinement stage (``refine_iterations``)
-freezes σ and shades with the field's normal grid.  Learning rates are multiplied by
+After the grid stages, an optional band stage (``band_factor``, ``band_iterations``) refines σ
+(and with ``band_albedo`` the albedo) on a lattice ``band_factor`` times finer, stored only in
+the bricks around the occupied shell (:mod:`npr_mi.field.band`; the dense σ stays fixed and
+answers elsewhere, the dense albedo goes on being fitted unless the band holds one): the
+band's σ is a residual on the dense σ that starts at 0 (so the stage starts from exactly the
+last grid stage's field), the copies of a texel in neighbouring bricks share one gradient
+(:func:`~npr_mi.field.band.consolidate`), σ is carved by the hull at the fine lattice, and TV
+acts on the pairs inside bricks.  Then an optional
+shading-refinement stage (``refine_iterations``) freezes σ and shades with the field's
+normal grid (the band's own normals in its bricks, blurred by ``band_normal_blur``).  Learning rates are multiplied by
 ``lr_decay_per_stage`` at each grid stage; Adam state is reset at every stage, so a
 resumed fit replays exactly the same steps as an uninterrupted one.
 
@@ -41,7 +49,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..field.grid import Field, clamp_sigma
+from ..field.band import consolidate
+from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.occupancy import sample_support
 from ..field.shading_model import ShadingModel
@@ -52,7 +61,8 @@ from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporari
 from .config import FitConfig, preset as make_preset
 from .data import FitData, Rays, fit_data
 from .hull import density_scale, hull_mask, visual_hull, world_config
-from .params import initial_params, result_field, stage_field, upload, upsample
+from .params import (band_base, band_normals, band_of, init_band, initial_params, result_field,
+                     stage_field, upload, upsample)
 
 
 @dataclass
@@ -117,6 +127,13 @@ class Stage:
     """Surface voxels of the stage's start σ for ``weights.albedo_shading`` with unknown lights
     (``index``, world points ``p``, normals ``n``, ``weight`` as Dr.Jit arrays; see
     :func:`~npr_mi.fit.losses.surface_voxels`), or ``None``."""
+    band: object = None
+    """The band stage's and refinement's :class:`~npr_mi.field.band.Band` bookkeeping: ``owner``
+    (``mi.Int32``) and ``fixed`` (``mi.Bool``) per atlas texel for :func:`~npr_mi.field.band.consolidate`,
+    ``carve`` (``mi.Float`` per texel: 0 outside the hull) and ``pairs`` (the atlas's TV pairs);
+    ``None`` without a band."""
+    kind: str = "grid"
+    """``grid``, ``band`` or ``refine``."""
     density_scale: float = 1.0
     """``k`` of the data's box (:func:`~npr_mi.fit.hull.density_scale`): σ's gradient reaches
     Adam times ``k`` (the gradient of σ in reference units), so that Adam's ε acts alike at
@@ -127,13 +144,24 @@ class Stage:
         return "sigma" in self.opt.keys()
 
     def params_numpy(self, like: dict) -> dict:
-        """The current parameters as numpy arrays shaped as in ``like``."""
-        return {k: np.array(self.opt[k] if k in self.opt else self.fixed[k], np.float32).reshape(like[k].shape)
-                for k in like}
+        """The current parameters as numpy arrays shaped as in ``like`` (the band's layout as is)."""
+        return {k: (np.array(self.opt[k] if k in self.opt else self.fixed[k], np.float32).reshape(like[k].shape)
+                    if (k in self.opt or k in self.fixed) else like[k]) for k in like}
 
 
 _LR = {"sigma": "lr_sigma", "albedo": "lr_albedo", "roughness": "lr_roughness", "env": "lr_light",
-       "sun_dir": "lr_light", "sun_E": "lr_light", "normal": "lr_normal"}
+       "sun_dir": "lr_light", "sun_E": "lr_light", "normal": "lr_normal", "band_sigma": "lr_sigma",
+       "band_albedo": "lr_albedo", "band_normal": "lr_normal"}
+
+#: Band arrays that are layout, not parameters.
+_BAND_LAYOUT = ("band_index", "band_shape")
+
+
+def stage_kinds(cfg: FitConfig) -> list[str]:
+    """The kind of each stage of a fit: ``grid`` per resolution, ``band`` (``band_factor`` > 0),
+    ``refine`` (``refine_iterations`` > 0)."""
+    return (["grid"] * len(cfg.resolutions) + (["band"] if cfg.band_factor > 0 else [])
+            + (["refine"] if cfg.refine_iterations > 0 else []))
 
 
 def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: ShadingModel,
@@ -150,12 +178,18 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     k_density = density_scale(data.bbox_min, data.bbox_max)
     cfg = world_config(cfg, data.bbox_min, data.bbox_max)
     n_grid = len(cfg.resolutions)
-    refine = index == n_grid
+    kind = stage_kinds(cfg)[index]
+    refine, in_band = kind == "refine", kind == "band"
     R = cfg.resolutions[min(index, n_grid - 1)]
     params = upsample(params, R)
-    decay = cfg.lr_decay_per_stage ** min(index, n_grid - 1)
+    # the band is one more, finer stage: one more decay of the learning rates
+    decay = cfg.lr_decay_per_stage ** (n_grid if in_band else min(index, n_grid - 1))
+    if in_band and "band_index" not in params:
+        params.update(init_band(params, data, cfg))
     normal0 = None
     if refine:
+        if "band_index" in params and "band_normal" not in params:
+            params["band_normal"] = band_normals(params, data, cfg)
         normal0 = smoothed_normals(params["sigma"][..., 0], normal_blur_voxels(cfg.normal_grid_blur, R),
                                    cfg.normal_sigma_sat)
         if "normal" not in params:
@@ -166,9 +200,13 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     opt = mi.ad.Adam(lr=1.0)
     fixed = {}
     for k, v in params.items():
-        group = "sun" if k.startswith("sun") else k
+        if k in _BAND_LAYOUT:
+            continue
+        group = "sun" if k.startswith("sun") else (k[5:] if k.startswith("band_") else k)
         t = clamp_sigma(upload(v)) if k == "sigma" else upload(v)
-        if group in frozen or (refine and k == "sigma") or (k == "normal" and cfg.lr_normal <= 0):
+        if group in frozen or (refine and group == "sigma") or (group == "normal" and cfg.lr_normal <= 0) \
+                or (in_band and (k == "sigma" or (k == "albedo" and "band_albedo" in params))):
+            # the band refines σ (and the albedo where it holds one); the dense grid stays
             fixed[k] = t
         else:
             opt[k] = t
@@ -178,7 +216,13 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     carve = None
     sigma_texels = params["sigma"][..., 0] > 0
     support = None
-    if hull is not None and "sigma" in opt.keys():
+    band = None
+    if "band_index" in params:  # σ may be non-zero in the band's bricks too
+        band = _band_bookkeeping(band_of(params), hull, band_base(params, data) if in_band else None)
+        sigma_texels = sigma_texels | band_of(params).cell_mask(sigma_texels.shape)
+    if in_band:  # σ may grow in the band's bricks only (the dense σ is fixed)
+        integrator.set_support(sample_support(sigma_texels))
+    elif hull is not None and "sigma" in opt.keys():
         carve_np = hull_mask(hull, R, dilate=2)
         carve = upload_array(carve_np[..., None], mi.TensorXf)
         # σ lives in the carve after the first projection; before it, also where the
@@ -193,7 +237,8 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     normal_ref = None
     if "normal" in opt.keys() and cfg.weights.normal_prior > 0:
         normal_ref = upload_array(normal0, mi.TensorXf)
-    n_it = cfg.refine_iterations if refine else cfg.iterations[index]
+    n_it = (cfg.refine_iterations if refine else cfg.band_iterations if in_band
+            else cfg.iterations[index])
     # TV over the pairs that can differ: those touching a texel that may hold density
     # (exact for σ, zero elsewhere; albedo and roughness matter only there)
     pairs = None
@@ -205,8 +250,27 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     if cfg.weights.albedo_shading > 0 and "albedo" in opt.keys() and model.unknown_lights:
         surface = _surface(params["sigma"][..., 0], data, cfg, R)
     return Stage(index, R, refine, n_it, model, integrator, opt, fixed, carve, normal_ref, cfg,
-                 rays, seed, support=support, tv_pairs=pairs, surface=surface,
+                 rays, seed, support=support, tv_pairs=pairs, surface=surface, band=band, kind=kind,
                  density_scale=k_density), params
+
+
+def _band_bookkeeping(band, hull, base=None) -> dict:
+    """Per-texel arrays of the band's atlases the steps need (see :attr:`Stage.band`); ``base``:
+    the dense σ at the texels' lattice points (:func:`~npr_mi.fit.params.band_base`), which σ's
+    residual may not take below 0."""
+    owner = band.owner()
+    lattice, _, valid = band._texel_maps()
+    carve = np.ones(owner.size, np.float32)
+    if hull is not None:
+        fine = hull_mask(hull, band.shape[0], dilate=1)
+        if fine.shape == band.shape:
+            carve = np.where(owner >= 0, fine.ravel()[lattice], 1.0).astype(np.float32)  # copies as owners
+    out = {"owner": upload_array(np.where(owner < 0, 0, owner), mi.Int32, np.int32),
+           "fixed": upload_array(owner < 0, mi.Bool, bool), "carve": upload_array(carve),
+           "pairs": band.tv_pairs()}
+    if base is not None:
+        out["base"] = upload_array(base)
+    return out
 
 
 def _surface(sigma: np.ndarray, data: FitData, cfg: FitConfig, R: int) -> dict | None:
@@ -274,6 +338,9 @@ def step(st: Stage, it: int) -> tuple[float, float]:
             reg.append((cfg.tv_every * w.tv_sigma) * losses.total_variation(opt["sigma"], st.tv_pairs))
         if w.tv_albedo > 0 and "albedo" in opt:
             reg.append((cfg.tv_every * w.tv_albedo) * losses.total_variation(opt["albedo"], st.tv_pairs))
+        for k, wk in (("band_sigma", w.tv_sigma), ("band_albedo", w.tv_albedo)):
+            if wk > 0 and k in opt:
+                reg.append((cfg.tv_every * wk) * losses.total_variation(opt[k], st.band["pairs"]))
         if st.surface is not None:
             sf = st.surface
             with dr.suspend_grad():
@@ -298,15 +365,24 @@ def step(st: Stage, it: int) -> tuple[float, float]:
         dr.backward(total)
     for k in opt.keys():
         g = dr.grad(opt[k])
-        if k == "sigma" and st.density_scale != 1.0:  # d/dσ_ref = k · d/dσ_world
+        if k in ("sigma", "band_sigma") and st.density_scale != 1.0:  # d/dσ_ref = k · d/dσ_world
             g = g * st.density_scale
-        dr.set_grad(opt[k], dr.select(dr.isfinite(g), g, 0.0))
+        g = dr.select(dr.isfinite(g), g, 0.0)
+        if k.startswith("band_"):  # a texel's copies share one gradient; fixed texels none
+            g = consolidate(g.array if hasattr(g, "array") else g, st.band["owner"], st.band["fixed"])
+            g = mi.TensorXf(g, opt[k].shape)
+        dr.set_grad(opt[k], g)
     opt.step()
     # projection onto the parameter ranges (σ: the field's sanitiser, then the hull carve)
     if "sigma" in opt:
         s_new = clamp_sigma(opt["sigma"])
         opt["sigma"] = s_new * st.carve if st.carve is not None else s_new
-    for k in ("albedo", "roughness"):
+    if "band_sigma" in opt:  # σ's residual r: the sum σ_dense + r in [0, SIGMA_MAX], 0 outside the hull
+        r, shape = opt["band_sigma"].array, opt["band_sigma"].shape
+        base = st.band["base"]
+        r = dr.clip(r, -base, SIGMA_MAX - base)
+        opt["band_sigma"] = mi.TensorXf(dr.select(st.band["carve"] > 0.0, r, -base), shape)
+    for k in ("albedo", "roughness", "band_albedo"):
         if k in opt:
             opt[k] = dr.clip(opt[k], 0.0, 1.0)
     if "normal" in opt:
@@ -403,13 +479,14 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         hull = visual_hull(data.cameras, data.images[..., 3], data.bbox_min, data.bbox_max,
                            max(64, cfg.resolutions[0]), cfg.hull_threshold, supersample=1)
 
-    n_stages = len(cfg.resolutions) + int(cfg.refine_iterations > 0)
+    kinds = stage_kinds(cfg)
+    n_stages = len(kinds)
     for index in range(start, n_stages):
         t_stage = time.perf_counter()
         st, params = begin_stage(index, params, data, cfg, model, integ, rays, hull, seed)
         losses_, mses = [], []
-        bar = progress(range(st.iterations), desc=f"{desc} {st.resolution}³" + (" refine" if st.refine else ""),
-                       leave=False)
+        bar = progress(range(st.iterations), desc=f"{desc} {st.resolution}³"
+                       + ("" if st.kind == "grid" else " " + st.kind), leave=False)
         for it in bar:
             lv, mv = step(st, it)
             losses_.append(lv)
@@ -425,7 +502,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         tail = mses[-max(1, min(20, len(mses))):] if mses else [float("nan")]
         entry = {"stage": index, "resolution": st.resolution, "iterations": len(losses_),
                  "planned": st.iterations,
-                 "seconds": seconds, "kind": "refine" if st.refine else "grid",
+                 "seconds": seconds, "kind": st.kind,
                  "loss": float(np.mean(losses_[-20:])) if losses_ else float("nan"),
                  "loss_first": float(losses_[0]) if losses_ else float("nan"),
                  "psnr": float(-10 * math.log10(max(float(np.mean(tail)), 1e-10)))}

@@ -131,10 +131,11 @@ def estimate_lights(data: FitData, sigma: np.ndarray, degree: int, sun: bool, vi
 
 
 def upsample(params: dict, res: int) -> dict:
-    """Grids of ``params`` resampled (trilinear, clamped borders) to ``res``³; vectors unchanged."""
+    """Grids of ``params`` resampled (trilinear, clamped borders) to ``res``³; vectors and the
+    band's arrays unchanged."""
     out = {}
     for k, v in params.items():
-        if v.ndim == 4 and v.shape[0] != res:
+        if v.ndim == 4 and v.shape[0] != res and not k.startswith("band_"):
             t = dr.resample(mi.TensorXf(v), (res, res, res, v.shape[3]), filter="linear",
                             boundary="nearest")
             out[k] = np.array(t, np.float32).reshape(res, res, res, v.shape[3])
@@ -153,7 +154,98 @@ def stage_field(data: FitData, params: dict) -> Field:
     """The :class:`Field` of a stage's numpy parameters (its grids get bound to tensors)."""
     return Field(data.bbox_min, data.bbox_max, params["sigma"][..., 0], albedo=params.get("albedo"),
                  roughness=params["roughness"][..., 0] if "roughness" in params else None,
-                 normal=params.get("normal"))
+                 normal=params.get("normal"), band=band_of(params))
+
+
+def band_of(params: dict):
+    """The :class:`~npr_mi.field.band.Band` the parameters hold (``band_index``, ``band_shape``,
+    ``band_<grid>`` atlases), or ``None``."""
+    if "band_index" not in params:
+        return None
+    from ..field.band import BAND_GRIDS, Band
+
+    return Band(params["band_index"].astype(np.int32), tuple(int(n) for n in params["band_shape"]),
+                {k[5:]: params[k] for k in params if k[5:] in BAND_GRIDS and k.startswith("band_")})
+
+
+def init_band(params: dict, data: FitData, cfg: FitConfig) -> dict:
+    """The band's parameters at the start of the band stage, from the last grid stage's grids.
+
+    Bricks (:data:`~npr_mi.field.band.BRICK`³ cells of a lattice ``cfg.band_factor`` times finer)
+    are kept where σ reaches the occupancy threshold of the renderer (``0.01 / diagonal``, dilated
+    by a voxel of the grid: :func:`~npr_mi.field.occupancy.build_occupancy`), except the deep interior, where σ saturates (``normal_sigma_sat``) in a
+    brick and all its neighbours.  σ's atlas is a residual on the grid's σ and starts at 0, so
+    the band stage starts from exactly the last grid stage's field; an albedo atlas
+    (``cfg.band_albedo``) starts at the grid's trilinear albedo at the lattice points.  ``cfg`` states densities in
+    world units (:func:`~npr_mi.fit.hull.world_config`).
+    """
+    from ..field.band import BRICK, Band, fine_shape
+    from ..field.occupancy import _pool_axis
+
+    sigma = params["sigma"][..., 0]
+    f = int(cfg.band_factor)
+    shape = fine_shape(sigma.shape, f)
+    per = max(1, BRICK // f)  # coarse voxels per brick side
+    diag = float(np.linalg.norm(data.bbox_max - data.bbox_min))
+    occ = build_occupancy(sigma, factor=per, diagonal=diag)
+    opaque = ~(sigma >= cfg.normal_sigma_sat)
+    for axis in range(3):
+        opaque = _pool_axis(opaque, axis, per)
+    from ..field.band import brick_grid_shape
+
+    nb = brick_grid_shape(shape)
+    occ, full = _fit_shape(occ, nb), ~_fit_shape(opaque, nb)
+    from scipy import ndimage
+
+    keep = occ & ~ndimage.binary_erosion(full, structure=np.ones((3, 3, 3), bool), border_value=0)
+    index = np.full(nb, -1, np.int32)
+    index[keep] = np.arange(int(keep.sum()), dtype=np.int32)
+    band = Band(index, shape)
+    u, valid = band.texel_coords()
+    out = {"band_index": index, "band_shape": np.asarray(shape, np.int64),
+           "band_sigma": np.zeros(band.atlas_shape(1), np.float32)}  # a residual: exactly the grid's σ
+    if "albedo" in params and cfg.band_albedo:
+        field = stage_field(data, {k: v for k, v in params.items() if not k.startswith("band_")})
+        with dr.suspend_grad():
+            a = field.texture("albedo").eval(_upload(u.astype(np.float32), mi.Point3f))
+        a = np.stack([np.array(c, np.float32) for c in a], axis=1)
+        out["band_albedo"] = np.where(valid[:, None], a, 0.0).reshape(band.atlas_shape(3))
+    return out
+
+
+def band_base(params: dict, data: FitData) -> np.ndarray:
+    """The dense σ at each band texel's lattice point (flat): what σ's residual is added to."""
+    from ..field.band import Band
+
+    band = Band(params["band_index"].astype(np.int32), tuple(int(n) for n in params["band_shape"]))
+    u, valid = band.texel_coords()
+    field = stage_field(data, {k: v for k, v in params.items() if not k.startswith("band_")})
+    with dr.suspend_grad():
+        s = field._sigma_fetch(_upload(u.astype(np.float32), mi.Point3f), mi.Bool(True), with_grad=False)[0]
+    return np.where(valid, np.array(s, np.float32), 0.0)
+
+
+def _fit_shape(a: np.ndarray, shape) -> np.ndarray:
+    """``a`` cropped or edge-padded to ``shape``."""
+    a = a[:shape[0], :shape[1], :shape[2]]
+    pad = [(0, max(0, n - m)) for n, m in zip(shape, a.shape)]
+    return np.pad(a, pad, mode="edge") if any(p[1] for p in pad) else a
+
+
+def band_normals(params: dict, data: FitData, cfg: FitConfig) -> np.ndarray:
+    """The band's normal atlas: the smoothed-occupancy normals of σ on the band's lattice.
+
+    σ on the whole lattice is :meth:`Field.lattice_sigma` (the band's in its bricks, the grid's
+    trilinear value elsewhere); the blur is ``cfg.band_normal_blur`` voxels of a 64³ grid, in
+    world units; ``cfg`` states densities in world units.
+    """
+    field = stage_field(data, {k: v for k, v in params.items() if k != "band_normal"})
+    dense = field.lattice_sigma()
+    n = smoothed_normals(dense, normal_blur_voxels(cfg.band_normal_blur, dense.shape[2]), cfg.normal_sigma_sat,
+                         dtype=np.float32)
+    del dense
+    field.band.set_dense("normal", n)
+    return field.band.grids["normal"]
 
 
 def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: list,
@@ -187,6 +279,18 @@ def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: 
     else:
         normal = None
     diag = float(np.linalg.norm(data.bbox_max - data.bbox_min))
+    band = band_of(params)
+    occ_sigma, occ_factor = sigma, 4
+    if band is not None:  # occupancy of the band's lattice, cells of the same size
+        from .hull import world_config
+
+        if "band_normal" not in params:
+            band.grids["normal"] = band_normals(params, data, world_config(cfg, data.bbox_min, data.bbox_max))
+        occ_sigma = Field(data.bbox_min, data.bbox_max, sigma, band=band).lattice_sigma()
+        occ_factor = 4 * band.shape[0] // sigma.shape[0]
+        meta["band"] = {"shape": list(band.shape), "bricks": band.count, "brick": band.brick,
+                        "fraction": band.fraction, "mbytes": band.nbytes() / 2 ** 20}
     return Field(data.bbox_min, data.bbox_max, sigma, albedo=params.get("albedo"), normal=normal,
                  roughness=params["roughness"][..., 0] if "roughness" in params else None,
-                 occupancy=build_occupancy(sigma, factor=4, diagonal=diag), meta=meta)
+                 occupancy=build_occupancy(occ_sigma, factor=occ_factor, diagonal=diag), meta=meta,
+                 band=band)
