@@ -344,7 +344,8 @@ def _two_slabs_data(gap_voxels: float, lattice: int = 32, res: int = 64):
 def test_the_band_opens_a_gap_the_dense_grid_fills():
     """Two slabs 3 fine voxels apart (1.5 voxels of the 16³ grid): the dense fit leaves density in
     the gap, the band stage empties it (measured: median σ on the gap's mid-plane 0.29 of the
-    slabs' with the dense grid, 0.0 with the band)."""
+    slabs' with the dense grid, 0.0 with the band at ``lr_band`` 0.5; the default 0.125 takes
+    100 steps to 0.18)."""
     from npr_mi.fit import fit_field
     from npr_mi.fit.config import preset
 
@@ -356,7 +357,8 @@ def test_the_band_opens_a_gap_the_dense_grid_fills():
     ratio = {}
     for bf in (0, 2):
         cfg = preset("fast", resolutions=(8, 16), iterations=(60, 60), batch_rays=2048, band_factor=bf,
-                     band_iterations=100, refine_iterations=0, shadow_refresh=20, light_grid_res=16)
+                     band_iterations=100, refine_iterations=0, shadow_refresh=20, light_grid_res=16,
+                     lr_band=0.5)
         f = fit_field(data, cfg, seed=0).field
         ratio[bf] = float(np.median(np.array(f.eval_sigma(mid))) / np.median(np.array(f.eval_sigma(inside))))
     assert ratio[0] > 0.15, ratio

@@ -152,7 +152,7 @@ def split_channels(image, aovs, offset: int = 4) -> dict[str, np.ndarray]:
 
 def default_step(field) -> float:
     """Default march step: half the smallest σ voxel side."""
-    return 0.5 * float(np.min(field.lattice_voxel_size))
+    return 0.5 * float(np.min(field.voxel_size))
 
 
 def check_step(field, step) -> float:

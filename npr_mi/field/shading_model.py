@@ -175,8 +175,9 @@ class ShadingModel:
 
     @property
     def voxel_size(self) -> np.ndarray:
-        """The finest voxels of the field (:attr:`Field.lattice_voxel_size`): steps and offsets."""
-        return self.field.lattice_voxel_size
+        """The dense grid's voxels: march steps and offsets (a band refines σ between the samples
+        of the same lattice of steps, see :mod:`npr_mi.fit.loop`)."""
+        return self.field.voxel_size
 
     @property
     def bbox_min(self) -> np.ndarray:

@@ -127,6 +127,11 @@ class FitConfig:
     0: no band."""
     band_iterations: int = 100
     """Steps of the band stage (with ``band_factor`` > 0)."""
+    lr_band: float = 0.125
+    """Adam learning rate of the band's σ residual (reference units, see ``sigma_init``).  Adam moves
+    every texel by about this much per step whatever its gradient, and the band has ~4× the
+    texels of the grid on the same surface: at the last grid stage's rate the band stage raised
+    the loss of smooth objects (cow: +5 % in 20 steps)."""
     band_albedo: bool = False
     """Also refine the albedo on the band's lattice (off: the band refines σ, and the albedo grid
     goes on being fitted at the last grid resolution)."""
@@ -218,7 +223,7 @@ class FitConfig:
             raise ValueError(f"light_grid_res: must be >= 2, got {self.light_grid_res}")
         if self.shadow_refresh < 0:
             raise ValueError(f"shadow_refresh: must be >= 0, got {self.shadow_refresh}")
-        for k in ("lr_sigma", "lr_albedo", "lr_roughness", "lr_light", "lr_normal",
+        for k in ("lr_sigma", "lr_albedo", "lr_roughness", "lr_light", "lr_normal", "lr_band",
                   "lr_decay_per_stage", "normal_grid_blur", "fixed_f0"):
             if not getattr(self, k) >= 0:
                 raise ValueError(f"{k}: must be >= 0, got {getattr(self, k)}")
@@ -308,6 +313,7 @@ _FIELD_TYPES = {
     "lr_decay_per_stage": float, "step_scale": float, "sigma_init": float, "hull_threshold": float,
     "hull_carve": bool, "normal_grid_blur": float, "normal_sigma_sat": float,
     "refine_iterations": int, "band_factor": int, "band_iterations": int, "band_albedo": bool,
+    "lr_band": float,
     "band_normal_blur": float, "lr_normal": float, "specular": bool, "fixed_f0": float,
     "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool, "background": "floats",
     "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "plateau": float,
@@ -339,6 +345,7 @@ PRESET_TABLE = {
     "band_factor":          (0,             0,                 0, 0, 0),
     "band_iterations":      (100,           100,               100, 100, 100),
     "band_albedo":          (False,         False,             False, False, False),
+    "lr_band":              (0.125,         0.125,             0.125, 0.125, 0.125),
     "band_normal_blur":     (0.75,          0.75,              0.75, 0.75, 0.75),
     "lr_normal":            (0.0,           0.0,               0.0, 0.0, 0.0),
     "specular":             (True,          True,              True, True, True),

@@ -147,7 +147,7 @@ def scale_density_params(cfg, k: float):
     """``cfg`` (a FitConfig, densities in reference units) in world units of a box of
     :func:`density_scale` ``k``.
 
-    ``sigma_init``, ``lr_sigma`` and ``normal_sigma_sat`` are multiplied by ``k``,
+    ``sigma_init``, ``lr_sigma``, ``lr_band`` and ``normal_sigma_sat`` are multiplied by ``k``,
     ``weights.tv_sigma`` divided by ``k²`` (the same regularisation of the same
     opacities); everything else is unchanged.  ``k == 1`` returns ``cfg`` itself.
     See :mod:`npr_mi.field.units` for the units.
@@ -158,7 +158,7 @@ def scale_density_params(cfg, k: float):
         raise ValueError(f"k: must be finite and > 0, got {k}")
     if k == 1.0:
         return cfg
-    return cfg.replace(sigma_init=cfg.sigma_init * k, lr_sigma=cfg.lr_sigma * k,
+    return cfg.replace(sigma_init=cfg.sigma_init * k, lr_sigma=cfg.lr_sigma * k, lr_band=cfg.lr_band * k,
                        normal_sigma_sat=cfg.normal_sigma_sat * k,
                        weights=dataclasses.replace(cfg.weights, tv_sigma=cfg.weights.tv_sigma / (k * k)))
 

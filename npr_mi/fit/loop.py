@@ -150,7 +150,7 @@ class Stage:
 
 
 _LR = {"sigma": "lr_sigma", "albedo": "lr_albedo", "roughness": "lr_roughness", "env": "lr_light",
-       "sun_dir": "lr_light", "sun_E": "lr_light", "normal": "lr_normal", "band_sigma": "lr_sigma",
+       "sun_dir": "lr_light", "sun_E": "lr_light", "normal": "lr_normal", "band_sigma": "lr_band",
        "band_albedo": "lr_albedo", "band_normal": "lr_normal"}
 
 #: Band arrays that are layout, not parameters.
@@ -182,8 +182,7 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     refine, in_band = kind == "refine", kind == "band"
     R = cfg.resolutions[min(index, n_grid - 1)]
     params = upsample(params, R)
-    # the band is one more, finer stage: one more decay of the learning rates
-    decay = cfg.lr_decay_per_stage ** (n_grid if in_band else min(index, n_grid - 1))
+    decay = cfg.lr_decay_per_stage ** min(index, n_grid - 1)
     if in_band and "band_index" not in params:
         params.update(init_band(params, data, cfg))
     normal0 = None
@@ -210,7 +209,7 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
             fixed[k] = t
         else:
             opt[k] = t
-            opt.set_learning_rate({k: getattr(cfg, _LR[k]) * decay})
+            opt.set_learning_rate({k: getattr(cfg, _LR[k]) * (1.0 if k == "band_sigma" else decay)})
     # σ went through the field's sanitiser above and after every step (projection)
     model.set_params({**fixed, **{k: opt[k] for k in opt.keys()}}, sanitized=True)
     carve = None
@@ -218,7 +217,8 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     support = None
     band = None
     if "band_index" in params:  # σ may be non-zero in the band's bricks too
-        band = _band_bookkeeping(band_of(params), hull, band_base(params, data) if in_band else None)
+        band = _band_bookkeeping(band_of(params), hull, band_base(params, data) if in_band else None,
+                                 dilate=2 * max(1, band_of(params).shape[0] // R))
         sigma_texels = sigma_texels | band_of(params).cell_mask(sigma_texels.shape)
     if in_band:  # σ may grow in the band's bricks only (the dense σ is fixed)
         integrator.set_support(sample_support(sigma_texels))
@@ -254,15 +254,17 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
                  density_scale=k_density), params
 
 
-def _band_bookkeeping(band, hull, base=None) -> dict:
+def _band_bookkeeping(band, hull, base=None, dilate: int = 4) -> dict:
     """Per-texel arrays of the band's atlases the steps need (see :attr:`Stage.band`); ``base``:
     the dense σ at the texels' lattice points (:func:`~npr_mi.fit.params.band_base`), which σ's
-    residual may not take below 0."""
+    residual may not take below 0.  The hull carve is dilated by ``dilate`` lattice voxels: the
+    world width of the grid stages' 2-voxel dilation (a tighter carve would erase density the
+    grid stages put there, and the fit with it)."""
     owner = band.owner()
     lattice, _, valid = band._texel_maps()
     carve = np.ones(owner.size, np.float32)
     if hull is not None:
-        fine = hull_mask(hull, band.shape[0], dilate=1)
+        fine = hull_mask(hull, band.shape[0], dilate=dilate)
         if fine.shape == band.shape:
             carve = np.where(owner >= 0, fine.ravel()[lattice], 1.0).astype(np.float32)  # copies as owners
     out = {"owner": upload_array(np.where(owner < 0, 0, owner), mi.Int32, np.int32),
