@@ -220,6 +220,10 @@ class Band:
         tz, ty, tx = self.tiles
         return (slot // (tx * ty), (slot // tx) % ty, slot % tx)
 
+    def lattice_index(self) -> np.ndarray:
+        """Flat atlas texel → flat index (x fastest) of its lattice point on the dense fine lattice."""
+        return self._texel_maps()[0]
+
     def owner(self) -> np.ndarray:
         """Flat atlas texel → flat texel it copies (itself for an owned texel), −1 for fixed texels."""
         return self._texel_maps()[1]

@@ -488,8 +488,7 @@ class Field:
         active = mi.Bool(active) & self.inside(p)
         u = self.to_local(p)
         split = self._band_split("sigma", u, active)
-        coarse = active
-        v, g = self.texture("sigma").eval_cubic_grad(u, active=coarse)
+        v, g = self.texture("sigma").eval_cubic_grad(u, active=active)
         ext = [float(e) for e in self.extent]  # the gradient comes per unit texture coordinate
         g = mi.Vector3f(g[0][0] / ext[0], g[0][1] / ext[1], g[0][2] / ext[2])
         g = dr.select(dr.isfinite(g), g, 0.0)
@@ -504,7 +503,7 @@ class Field:
             g = dr.select(in_b, g + gb, g)
             v = dr.select(in_b, clamp_sigma(v + vb), v)
             flat = dr.max(dr.abs(g)) * vox <= 1e-5 * v
-        return dr.select(coarse & ~flat, g, 0.0)
+        return dr.select(active & ~flat, g, 0.0)
 
     def eval_albedo(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Color3f:
         """Linear RGB albedo in [0, 1] (0.8 grey when the field has no albedo grid)."""

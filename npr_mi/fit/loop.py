@@ -23,11 +23,12 @@ After the grid stages, an optional band stage (``band_factor``, ``band_iteration
 the bricks around the occupied shell (:mod:`npr_mi.field.band`; the dense σ stays fixed and
 answers elsewhere, the dense albedo goes on being fitted unless the band holds one): the
 band's σ is a residual on the dense σ that starts at 0 (so the stage starts from exactly the
-last grid stage's field), the copies of a texel in neighbouring bricks share one gradient
+last grid stage's field), marched with the dense grid's step and learnt at its own rate
+(``lr_band``); the copies of a texel in neighbouring bricks share one gradient
 (:func:`~npr_mi.field.band.consolidate`), σ is carved by the hull at the fine lattice, and TV
-acts on the pairs inside bricks.  Then an optional
-shading-refinement stage (``refine_iterations``) freezes σ and shades with the field's
-normal grid (the band's own normals in its bricks, blurred by ``band_normal_blur``).  Learning rates are multiplied by
+acts on the pairs inside bricks.  Then an optional shading-refinement stage
+(``refine_iterations``) freezes σ and shades with the field's normal grid (the band's own
+normals in its bricks, blurred by ``band_normal_blur``).  Learning rates are multiplied by
 ``lr_decay_per_stage`` at each grid stage; Adam state is reset at every stage, so a
 resumed fit replays exactly the same steps as an uninterrupted one.
 
@@ -130,7 +131,8 @@ class Stage:
     band: object = None
     """The band stage's and refinement's :class:`~npr_mi.field.band.Band` bookkeeping: ``owner``
     (``mi.Int32``) and ``fixed`` (``mi.Bool``) per atlas texel for :func:`~npr_mi.field.band.consolidate`,
-    ``carve`` (``mi.Float`` per texel: 0 outside the hull) and ``pairs`` (the atlas's TV pairs);
+    ``carve`` (``mi.Float`` per texel: 0 outside the hull), ``pairs`` (the atlas's TV pairs) and,
+    in the band stage, ``base`` (the dense σ at each texel, see :func:`~npr_mi.fit.params.band_base`);
     ``None`` without a band."""
     kind: str = "grid"
     """``grid``, ``band`` or ``refine``."""
@@ -217,9 +219,10 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     support = None
     band = None
     if "band_index" in params:  # σ may be non-zero in the band's bricks too
-        band = _band_bookkeeping(band_of(params), hull, band_base(params, data) if in_band else None,
-                                 dilate=2 * max(1, band_of(params).shape[0] // R))
-        sigma_texels = sigma_texels | band_of(params).cell_mask(sigma_texels.shape)
+        layout = band_of(params)
+        band = _band_bookkeeping(layout, hull, band_base(params, data) if in_band else None,
+                                 dilate=2 * max(1, layout.shape[0] // R))
+        sigma_texels = sigma_texels | layout.cell_mask(sigma_texels.shape)
     if in_band:  # σ may grow in the band's bricks only (the dense σ is fixed)
         integrator.set_support(sample_support(sigma_texels))
     elif hull is not None and "sigma" in opt.keys():
@@ -261,7 +264,7 @@ def _band_bookkeeping(band, hull, base=None, dilate: int = 4) -> dict:
     world width of the grid stages' 2-voxel dilation (a tighter carve would erase density the
     grid stages put there, and the fit with it)."""
     owner = band.owner()
-    lattice, _, valid = band._texel_maps()
+    lattice = band.lattice_index()
     carve = np.ones(owner.size, np.float32)
     if hull is not None:
         fine = hull_mask(hull, band.shape[0], dilate=dilate)

@@ -171,40 +171,37 @@ def band_of(params: dict):
 def init_band(params: dict, data: FitData, cfg: FitConfig) -> dict:
     """The band's parameters at the start of the band stage, from the last grid stage's grids.
 
-    Bricks (:data:`~npr_mi.field.band.BRICK`³ cells of a lattice ``cfg.band_factor`` times finer)
-    are kept where σ reaches the occupancy threshold of the renderer (``0.01 / diagonal``, dilated
-    by a voxel of the grid: :func:`~npr_mi.field.occupancy.build_occupancy`), except the deep interior, where σ saturates (``normal_sigma_sat``) in a
-    brick and all its neighbours.  σ's atlas is a residual on the grid's σ and starts at 0, so
-    the band stage starts from exactly the last grid stage's field; an albedo atlas
-    (``cfg.band_albedo``) starts at the grid's trilinear albedo at the lattice points.  ``cfg`` states densities in
+    Bricks (:data:`~npr_mi.field.band.BRICK`³ cells of a lattice ``cfg.band_factor`` times
+    finer) are kept where σ reaches the renderer's occupancy threshold (``0.01 / diagonal``,
+    dilated by a voxel of the grid: :func:`~npr_mi.field.occupancy.build_occupancy`), except
+    the deep interior, where σ saturates (``normal_sigma_sat``) in a brick and all its
+    neighbours.  σ's atlas is a residual on the grid's σ and starts at 0, so the band stage
+    starts from exactly the last grid stage's field; an albedo atlas (``cfg.band_albedo``)
+    starts at the grid's trilinear albedo at the lattice points.  ``cfg`` states densities in
     world units (:func:`~npr_mi.fit.hull.world_config`).
     """
-    from ..field.band import BRICK, Band, fine_shape
+    from scipy import ndimage
+
+    from ..field.band import BRICK, Band, brick_grid_shape, fine_shape
     from ..field.occupancy import _pool_axis
 
     sigma = params["sigma"][..., 0]
-    f = int(cfg.band_factor)
-    shape = fine_shape(sigma.shape, f)
-    per = max(1, BRICK // f)  # coarse voxels per brick side
-    diag = float(np.linalg.norm(data.bbox_max - data.bbox_min))
-    occ = build_occupancy(sigma, factor=per, diagonal=diag)
-    opaque = ~(sigma >= cfg.normal_sigma_sat)
-    for axis in range(3):
-        opaque = _pool_axis(opaque, axis, per)
-    from ..field.band import brick_grid_shape
-
+    shape = fine_shape(sigma.shape, int(cfg.band_factor))
+    per = max(1, BRICK // int(cfg.band_factor))  # grid voxels per brick side
     nb = brick_grid_shape(shape)
-    occ, full = _fit_shape(occ, nb), ~_fit_shape(opaque, nb)
-    from scipy import ndimage
-
+    occ = build_occupancy(sigma, factor=per, diagonal=float(np.linalg.norm(data.bbox_max - data.bbox_min)))
+    unsaturated = sigma < cfg.normal_sigma_sat
+    for axis in range(3):
+        unsaturated = _pool_axis(unsaturated, axis, per)  # a brick with a voxel below saturation
+    occ, full = _fit_shape(occ, nb), ~_fit_shape(unsaturated, nb)
     keep = occ & ~ndimage.binary_erosion(full, structure=np.ones((3, 3, 3), bool), border_value=0)
     index = np.full(nb, -1, np.int32)
     index[keep] = np.arange(int(keep.sum()), dtype=np.int32)
     band = Band(index, shape)
-    u, valid = band.texel_coords()
     out = {"band_index": index, "band_shape": np.asarray(shape, np.int64),
            "band_sigma": np.zeros(band.atlas_shape(1), np.float32)}  # a residual: exactly the grid's σ
     if "albedo" in params and cfg.band_albedo:
+        u, valid = band.texel_coords()
         field = stage_field(data, {k: v for k, v in params.items() if not k.startswith("band_")})
         with dr.suspend_grad():
             a = field.texture("albedo").eval(_upload(u.astype(np.float32), mi.Point3f))
@@ -215,10 +212,7 @@ def init_band(params: dict, data: FitData, cfg: FitConfig) -> dict:
 
 def band_base(params: dict, data: FitData) -> np.ndarray:
     """The dense σ at each band texel's lattice point (flat): what σ's residual is added to."""
-    from ..field.band import Band
-
-    band = Band(params["band_index"].astype(np.int32), tuple(int(n) for n in params["band_shape"]))
-    u, valid = band.texel_coords()
+    u, valid = band_of(params).texel_coords()
     field = stage_field(data, {k: v for k, v in params.items() if not k.startswith("band_")})
     with dr.suspend_grad():
         s = field._sigma_fetch(_upload(u.astype(np.float32), mi.Point3f), mi.Bool(True), with_grad=False)[0]
