@@ -38,7 +38,6 @@ from dataclasses import dataclass, field as dc_field
 import drjit as dr
 import mitsuba as mi
 import numpy as np
-from scipy import ndimage
 
 #: Lattice cells per brick side (a brick is ``BRICK³`` cells; its tile ``(BRICK + 1)³`` texels).
 BRICK = 8
@@ -57,42 +56,6 @@ def fine_shape(coarse_shape, factor: int) -> tuple[int, int, int]:
 def brick_grid_shape(shape, brick: int = BRICK) -> tuple[int, int, int]:
     """(Zb, Yb, Xb): bricks per axis of a lattice of ``shape`` points (``shape − 1`` cells)."""
     return tuple(max(1, -(-(int(n) - 1) // int(brick))) for n in shape)
-
-
-def shell_bricks(sigma_fine: np.ndarray, threshold: float, brick: int = BRICK, dilate: int = 1,
-                 opaque: float | None = None) -> np.ndarray:
-    """The bricks around the occupied shell of a fine σ lattice: a (Zb, Yb, Xb) bool grid.
-
-    A brick is kept when one of its lattice points (or of its ``dilate`` neighbouring bricks')
-    has σ above ``threshold``, unless it and all its neighbours are opaque throughout
-    (every point above ``opaque``, when given): a deep interior brick, which no ray reaches.
-    """
-    s = np.nan_to_num(np.asarray(sigma_fine, np.float32), nan=0.0, posinf=1e30, neginf=0.0)
-    if s.ndim != 3:
-        raise ValueError(f"sigma_fine: expected a (Z, Y, X) grid, got shape {s.shape}")
-    nb = brick_grid_shape(s.shape, brick)
-    occ = np.zeros(nb, bool)
-    full = np.ones(nb, bool)
-    for bz in range(nb[0]):
-        zs = slice(bz * brick, min(bz * brick + brick + 1, s.shape[0]))
-        block = s[zs]
-        for by in range(nb[1]):
-            ys = slice(by * brick, min(by * brick + brick + 1, s.shape[1]))
-            row = block[:, ys]
-            # per x brick: max and min over the brick's points
-            xs = [slice(bx * brick, min(bx * brick + brick + 1, s.shape[2])) for bx in range(nb[2])]
-            mx = np.array([row[:, :, x].max() for x in xs])
-            mn = np.array([row[:, :, x].min() for x in xs])
-            occ[bz, by] = mx > threshold
-            if opaque is not None:
-                full[bz, by] = mn > opaque
-    keep = occ
-    if dilate > 0 and keep.any():
-        keep = ndimage.binary_dilation(keep, structure=np.ones((3, 3, 3), bool), iterations=int(dilate))
-    if opaque is not None:
-        interior = ndimage.binary_erosion(full, structure=np.ones((3, 3, 3), bool), border_value=0)
-        keep &= ~interior
-    return keep
 
 
 @dataclass
