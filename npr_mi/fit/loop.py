@@ -129,11 +129,11 @@ class Stage:
     (``index``, world points ``p``, normals ``n``, ``weight`` as Dr.Jit arrays; see
     :func:`~npr_mi.fit.losses.surface_voxels`), or ``None``."""
     band: object = None
-    """The band stage's and refinement's :class:`~npr_mi.field.band.Band` bookkeeping: ``owner``
+    """Bookkeeping of the band's atlases that the steps update (:class:`~npr_mi.field.band.Band`): ``owner``
     (``mi.Int32``) and ``fixed`` (``mi.Bool``) per atlas texel for :func:`~npr_mi.field.band.consolidate`,
     ``carve`` (``mi.Float`` per texel: 0 outside the hull), ``pairs`` (the atlas's TV pairs) and,
     in the band stage, ``base`` (the dense σ at each texel, see :func:`~npr_mi.fit.params.band_base`);
-    ``None`` without a band."""
+    ``None`` when no atlas is fitted (no band, or a refinement with σ's residual fixed)."""
     kind: str = "grid"
     """``grid``, ``band`` or ``refine``."""
     density_scale: float = 1.0
@@ -220,8 +220,9 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     band = None
     if "band_index" in params:  # σ may be non-zero in the band's bricks too
         layout = band_of(params)
-        band = _band_bookkeeping(layout, hull, band_base(params, data) if in_band else None,
-                                 dilate=2 * max(1, layout.shape[0] // R))
+        if any(k.startswith("band_") for k in opt.keys()):  # steps update an atlas: their bookkeeping
+            band = _band_bookkeeping(layout, hull, band_base(params, data) if in_band else None,
+                                     dilate=2 * max(1, layout.shape[0] // R))
         sigma_texels = sigma_texels | layout.cell_mask(sigma_texels.shape)
     if in_band:  # σ may grow in the band's bricks only (the dense σ is fixed)
         integrator.set_support(sample_support(sigma_texels))
