@@ -155,7 +155,7 @@ class FieldFitIntegrator(RBIntegrator):
 
     @dr.syntax
     def march(self, mode, o, d, jitter, δL=None, δA=None, L_total=None, A_total=None,
-              δN=None, active=True, k_range=None):
+              δN=None, active=True, k_range=None, return_end: bool = False):
         """March rays ``(o, d)``; primal returns ``(L, A)``, backward propagates ``δL, δA``.
 
         Parameters
@@ -174,6 +174,10 @@ class FieldFitIntegrator(RBIntegrator):
             Weight of the normal-consistency term per ray (backward only).
         k_range : (mi.Float, mi.Float), optional
             :meth:`sample_range` of the rays (computed here when not given).
+        return_end : bool
+            Primal only: also return ``k_end``, one past the last sample each ray evaluated
+            (``k_lo`` where it evaluated none).  ``(k_lo, k_end)`` as the backward pass's
+            ``k_range`` marches exactly the primal's samples.
         """
         if self.model is None:
             raise RuntimeError("field_fit: no field attached (set the 'field' property or .model)")
@@ -223,7 +227,8 @@ class FieldFitIntegrator(RBIntegrator):
             T *= tr
             k += 1.0
             active &= (k < k_hi) & (T > eps)
-        return L + T * bg, A
+        out = (L + T * bg, A)
+        return out + (k,) if return_end else out
 
     def sample(self, mode, scene, sampler, ray, δL=None, state_in=None, active=True, **kwargs):
         """Mitsuba entry point (``mi.render``): RGB over the known background, alpha as validity."""

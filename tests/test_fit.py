@@ -213,6 +213,53 @@ def test_support_clipped_march_equals_full_chord():
         integ.set_support(np.ones((4, 4), bool))
 
 
+def test_primal_end_sample_bounds_the_adjoint_march():
+    """The primal's ``k_end`` (one past each ray's last evaluated sample) as the adjoint's range,
+    with the rays in another order, gives the full range's gradients; it never exceeds ``k_hi``
+    and stops short of it where the transmittance fell below ε."""
+    res = 16
+    sigma = _sphere_sigma(res, 30.0)
+    model, params = _grad_model(sigma, res=res, specular=True)
+    integ = mi.load_dict({"type": "field_fit", "step_scale": 0.5, "normal_weight": 1.0})
+    integ.model = model
+    rng = np.random.default_rng(7)
+    o_np = rng.normal(size=(256, 3))
+    o_np = 3.0 * o_np / np.linalg.norm(o_np, axis=1, keepdims=True)
+    d_np = rng.uniform(-0.6, 0.6, size=(256, 3)) - o_np
+    d_np /= np.linalg.norm(d_np, axis=1, keepdims=True)
+    f = lambda a: mi.Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
+    o = mi.Point3f(*[f(o_np[:, i]) for i in range(3)])
+    d = mi.Vector3f(*[f(d_np[:, i]) for i in range(3)])
+    jit = f(rng.random(256))
+    δ_np = rng.uniform(-1.0, 1.0, size=(256, 4))  # per-ray adjoints: a permutation must carry them
+    δL, δA = mi.Color3f(*[f(δ_np[:, i]) for i in range(3)]), f(δ_np[:, 3])
+    with dr.suspend_grad():
+        kr = integ.sample_range(o, d, jit)
+        L, A, k_end = integ.march(dr.ADMode.Primal, o, d, jit, k_range=kr, return_end=True)
+        L2, A2 = integ.march(dr.ADMode.Primal, o, d, jit, k_range=kr)
+    assert np.array_equal(np.array(L), np.array(L2)) and np.array_equal(np.array(A), np.array(A2))
+    lo, hi, end = np.array(kr[0]), np.array(kr[1]), np.array(k_end)
+    assert np.all(end >= lo) and np.all(end <= np.maximum(hi, lo))
+    assert np.mean(end < hi) > 0.2  # opaque rays stopped early
+    grads = {}
+    for name in ("range", "end"):
+        if name == "range":
+            integ.march(dr.ADMode.Backward, o, d, jit, δL=δL, δA=δA, L_total=L, A_total=A,
+                        δN=mi.Float(1.0), k_range=kr)
+        else:
+            perm = mi.UInt32(rng.permutation(256).astype(np.uint32))
+            g = lambda v: dr.gather(type(v), v, perm)  # noqa: E731
+            integ.march(dr.ADMode.Backward, g(o), g(d), g(jit), δL=g(δL), δA=g(δA), L_total=g(L),
+                        A_total=g(A), δN=mi.Float(1.0), k_range=(g(kr[0]), g(k_end)))
+        grads[name] = {k: np.array(dr.grad(v)) for k, v in params.items()}
+        for v in params.values():
+            dr.clear_grad(v)
+    for k in grads["range"]:
+        gr, ge = grads["range"][k], grads["end"][k]
+        assert np.abs(gr).max() > 1e-4, k
+        np.testing.assert_allclose(ge, gr, rtol=1e-4, atol=1e-6 * np.abs(gr).max(), err_msg=k)
+
+
 def test_extreme_sigma_gives_finite_values_and_gradients():
     rng = np.random.default_rng(0)
     vals = np.array([0.0, 1e-8, 1e4, 1e8, np.nan, np.inf, -np.inf], np.float32)
