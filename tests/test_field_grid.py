@@ -73,6 +73,44 @@ def test_trilinear_gradient_is_exact(rand_field):
     assert np.allclose(s.numpy(), f.eval_sigma(_pts(P)).numpy())
 
 
+def test_central_difference_stencil_equals_seven_lookups(rand_field):
+    """σ and its central differences from the shared 32-texel stencil equal seven
+    ``eval_sigma`` lookups — values, the points one voxel beyond the box (σ = 0 there), the
+    clamped border cells, and the gradients with respect to a bound σ tensor."""
+    from npr_mi.field.normals import central_difference_gradient
+
+    f = rand_field
+    rng = np.random.default_rng(3)
+    vs = f.voxel_size
+    # anywhere in the box, and points within one voxel of its faces (border cells, and
+    # neighbours that leave the box)
+    P = np.concatenate([rng.uniform(f.bbox_min, f.bbox_max, (300, 3)),
+                        rng.uniform(f.bbox_min, f.bbox_min + 1.2 * vs, (60, 3)),
+                        rng.uniform(f.bbox_max - 1.2 * vs, f.bbox_max, (60, 3))])
+    t = mi.TensorXf(np.asarray(f.sigma, np.float32)[..., None])
+    dr.enable_grad(t)
+    w = mi.Float(rng.uniform(-1, 1, len(P)).astype(np.float32))
+    out = {}
+    for name in ("stencil", "lookups"):
+        f.bind("sigma", t)  # a fresh texture: the backward pass consumes the previous one's graph
+        before = dict(f.lookups)
+        if name == "stencil":
+            s, g = f.eval_sigma_central(_pts(P))
+            assert f.lookups["sigma_central"] == before.get("sigma_central", 0) + 1
+            assert f.lookups["sigma"] == before.get("sigma", 0)  # no texture lookup
+        else:
+            s, g = f.eval_sigma(_pts(P)), central_difference_gradient(f, _pts(P))
+        dr.backward(dr.sum(w * (s + 0.3 * g.x - 0.7 * g.y + 1.1 * g.z)))
+        out[name] = (s.numpy(), _np(g), dr.grad(t).numpy().copy())
+        dr.clear_grad(t)
+    (s1, g1, d1), (s0, g0, d0) = out["stencil"], out["lookups"]
+    np.testing.assert_allclose(s1, s0, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(g1, g0, rtol=1e-4, atol=1e-3)
+    assert np.abs(g0).max() > 1.0 and np.any(g0 != 0)
+    np.testing.assert_allclose(d1, d0, rtol=1e-4, atol=1e-4 * np.abs(d0).max())
+    assert (np.abs(d0) > 0).mean() > 0.5  # most texels are read
+
+
 def test_sanitize_and_extreme_texels():
     s = np.array([np.nan, -3, np.inf, -np.inf, 1e30, 2.0], np.float32).reshape(1, 2, 3)
     assert np.array_equal(sanitize_sigma(s).ravel(), [0, 0, SIGMA_MAX, 0, SIGMA_MAX, 2.0])

@@ -476,6 +476,62 @@ class Field:
         inv_ext = mi.ScalarVector3f((1.0 / self.extent).tolist())
         return dr.select(active, v, 0.0), dr.select(active, g * inv_ext, 0.0)
 
+    def eval_sigma_central(self, p: mi.Point3f, active: mi.Bool = True) -> tuple[mi.Float, mi.Vector3f]:
+        """σ and its central difference one σ voxel apart, ``(σ(p + hₐeₐ) − σ(p − hₐeₐ)) / 2hₐ``
+        (world units), at world points: the values of :meth:`eval_sigma` at ``p`` and at the
+        six points ``p ± hₐeₐ`` (0 where such a point leaves the box), differentiable.
+
+        The seven trilinear lookups share their cells: a step of one voxel keeps the
+        interpolation weights and moves the cell by one, so together they read the 32 texels
+        of the centre cell and its six neighbours, gathered once each (seven texture lookups
+        would read 56).  In the band's bricks the seven lookups go through :meth:`eval_sigma`.
+        """
+        tex = self.texture("sigma")
+        if self.texture("band_sigma") is not None or tex is None:
+            from .normals import central_difference_gradient
+
+            return self.eval_sigma(p, active), central_difference_gradient(self, p, active)
+        self.lookups["sigma_central"] += 1
+        Z, Y, X = (int(s) for s in tex.shape[:3])
+        arr = tex.tensor().array
+        active = mi.Bool(active)
+        u = self.to_local(p)
+        pos = mi.Vector3f(u.x * X, u.y * Y, u.z * Z) - 0.5
+        base = dr.floor(pos)
+        f = pos - base
+        bx, by, bz = mi.Int32(base.x), mi.Int32(base.y), mi.Int32(base.z)
+        # clamped texel coordinates at offsets -1 … 2 from the cell's first texel, per axis
+        ix = [dr.clip(bx + k, 0, X - 1) for k in (-1, 0, 1, 2)]
+        iy = [dr.clip(by + k, 0, Y - 1) * X for k in (-1, 0, 1, 2)]
+        iz = [dr.clip(bz + k, 0, Z - 1) * (X * Y) for k in (-1, 0, 1, 2)]
+        cache = {}
+
+        def c(i, j, k):  # texel at offsets (i, j, k) in -1 … 2
+            key = (i, j, k)
+            if key not in cache:
+                cache[key] = dr.gather(mi.Float, arr, mi.UInt32(ix[i + 1] + iy[j + 1] + iz[k + 1]), active)
+            return cache[key]
+
+        def trilinear(dx, dy, dz):  # σ at the point shifted by (dx, dy, dz) voxels
+            def lx(j, k):
+                return dr.lerp(c(dx, j + dy, k + dz), c(dx + 1, j + dy, k + dz), f.x)
+
+            return dr.lerp(dr.lerp(lx(0, 0), lx(1, 0), f.y), dr.lerp(lx(0, 1), lx(1, 1), f.y), f.z)
+
+        def inside(dx, dy, dz):
+            q = u + mi.ScalarVector3f(dx / X, dy / Y, dz / Z)
+            return dr.all((q >= 0) & (q <= 1))
+
+        def value(dx, dy, dz):
+            return dr.select(inside(dx, dy, dz), trilinear(dx, dy, dz), 0.0)
+
+        sigma = value(0, 0, 0)
+        h = [float(v) for v in self.voxel_size]
+        g = mi.Vector3f((value(1, 0, 0) - value(-1, 0, 0)) * (0.5 / h[0]),
+                        (value(0, 1, 0) - value(0, -1, 0)) * (0.5 / h[1]),
+                        (value(0, 0, 1) - value(0, 0, -1)) * (0.5 / h[2]))
+        return sigma, g
+
     def eval_sigma_cubic_grad(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Vector3f:
         """∇σ of the clamped cubic B-spline of σ (smoother normals; no autodiff).
 

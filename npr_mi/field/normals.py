@@ -97,13 +97,11 @@ def eval_normal_valid(field, p, fallback, active, mode: str) -> tuple[mi.Vector3
     raise ValueError(f"normals: expected one of gradient, cubic, grid, got {mode!r}")
 
 
-def central_difference_normal(field, p: mi.Point3f, fallback, active=True) -> mi.Vector3f:
-    """Unit normal ``−∇σ/|∇σ|`` at world points by central differences one voxel apart.
-
-    Each component is ``(σ(p + h_a e_a) − σ(p − h_a e_a)) / (2 h_a)`` with ``h_a`` the σ
-    voxel side along axis ``a``, σ read by :meth:`Field.eval_sigma` (so differentiable with
-    respect to a bound σ tensor).  Where ``|∇σ|² <= 1e-12`` the result is ``fallback``.
-    """
+def central_difference_gradient(field, p: mi.Point3f, active=True) -> mi.Vector3f:
+    """∇σ at world points by central differences one voxel apart, by seven :meth:`Field.eval_sigma`
+    lookups: component ``a`` is ``(σ(p + h_a e_a) − σ(p − h_a e_a)) / (2 h_a)``, ``h_a`` the σ
+    voxel side along axis ``a`` (:meth:`Field.eval_sigma_central` reads the same values from
+    one shared stencil)."""
     vs = field.voxel_size
     g = []
     for a in range(3):
@@ -113,7 +111,20 @@ def central_difference_normal(field, p: mi.Point3f, fallback, active=True) -> mi
         s1 = field.eval_sigma(p + off, active)
         s0 = field.eval_sigma(p - off, active)
         g.append((s1 - s0) * float(0.5 / vs[a]))
-    grad = mi.Vector3f(g[0], g[1], g[2])
+    return mi.Vector3f(g[0], g[1], g[2])
+
+
+def central_difference_normal(field, p: mi.Point3f, fallback, active=True, grad=None) -> mi.Vector3f:
+    """Unit normal ``−∇σ/|∇σ|`` at world points by central differences one voxel apart.
+
+    Each component is ``(σ(p + h_a e_a) − σ(p − h_a e_a)) / (2 h_a)`` with ``h_a`` the σ
+    voxel side along axis ``a``, σ read as by :meth:`Field.eval_sigma` (so differentiable with
+    respect to a bound σ tensor), from one shared stencil (:meth:`Field.eval_sigma_central`;
+    ``grad``: its gradient, when the caller has it already).  Where ``|∇σ|² <= 1e-12`` the
+    result is ``fallback``.
+    """
+    if grad is None:
+        grad = field.eval_sigma_central(p, active)[1]
     n2 = dr.squared_norm(grad)
     n = -grad * dr.rsqrt(dr.fmax(n2, 1e-12))
     return dr.select(n2 > 1e-12, n, fallback)

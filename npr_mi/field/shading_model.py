@@ -248,8 +248,12 @@ class ShadingModel:
         normal : mi.Vector3f or None
         """
         f = self.field
-        sigma = f.eval_sigma(p, active)
-        n = self.normal(p, wo, active)
+        if self.use_normal_grid:
+            sigma = f.eval_sigma(p, active)
+            n = self.normal(p, wo, active)
+        else:  # σ and its central differences from one stencil
+            sigma, grad = f.eval_sigma_central(p, active)
+            n = central_difference_normal(f, p, wo, active, grad=grad)
         rho = f.eval_albedo(p, active)
         rough = f.eval_roughness(p, active) if self.specular else None
         diffuse, direct = self._lighting(p, n, active)
