@@ -483,6 +483,8 @@ def stage_probe(st, args, micro: bool):
         _ = st.model.sample(o + d, -d, mi.Bool(True))
     lookups = {k: field.lookups[k] - before.get(k, 0) for k in field.lookups if field.lookups[k] - before.get(k, 0)}
     del _
+    if "sigma_central" in lookups:  # one shared stencil of 32 σ texels: as many as 4 trilinear lookups
+        lookups["sigma"] = lookups.get("sigma", 0) + 4 * lookups.pop("sigma_central")
     shadow_lookups = len(st.model.shadow) if st.model.shadow else 0
     R = st.resolution
     Rs = min(st.cfg.light_grid_res, R)
