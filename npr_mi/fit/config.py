@@ -96,9 +96,10 @@ class FitConfig:
     lr_decay_per_stage: float = 0.5
     """Factor applied to every learning rate at each new grid stage."""
     step_scale: float = 1.0
-    """Longest ray-marching segment, in voxels of the current stage (0.75 in ``quality`` and
-    the frozen baselines: one voxel costs at most 0.1 dB and 0.1° on the tuning scenes and
-    saves 13–23 % of the fit)."""
+    """Longest ray-marching segment, in voxels of the current stage.  One voxel in ``default``
+    (against 0.75: at most 0.1 dB and 0.1° on the tuning scenes, 13–23 % less fit time); 0.75
+    in ``fast``, whose last grid is coarse (a 32³ sphere fit's silhouette IoU falls from 0.92
+    to 0.89 at one voxel), in ``quality`` and in the frozen baselines."""
     sigma_init: float = 40.0
     """Density given to the visual hull at initialisation, in reference units: per unit length
     of the world rescaled so that the field box's largest side is 2.12 (:mod:`npr_mi.field.units`).
@@ -337,7 +338,7 @@ PRESET_TABLE = {
     "lr_roughness":         (0.02,          0.02,              0.02, 0.02, 0.02),
     "lr_light":             (0.02,          0.02,              0.02, 0.02, 0.02),
     "lr_decay_per_stage":   (0.5,           0.5,               0.5, 0.5, 0.5),
-    "step_scale":           (1.0,           1.0,               0.75, 0.75, 0.75),
+    "step_scale":           (0.75,          1.0,               0.75, 0.75, 0.75),
     "sigma_init":           (40.0,          40.0,              40.0, 40.0, 40.0),
     "hull_threshold":       (0.5,           0.5,               0.5, 0.5, 0.5),
     "hull_carve":           (True,          True,              True, True, True),
