@@ -21,8 +21,9 @@ phases are told apart by wrapping, from here, the objects a stage holds:
 It also measures, per stage, on one batch of the stage's rays and grids:
 
 * **samples per ray**: a replica of the fitting integrator's sample loop (same box clip,
-  segments, jitter and ``T > transmittance_eps`` termination, σ from the field's own query)
-  counts the samples a ray evaluates, against the chord's segment count (the loop's maximum),
+  segments, jitter, support range ``sample_range`` and ``T > transmittance_eps`` termination,
+  σ from the field's own query) counts the samples a ray evaluates, against the chord's
+  segment count (the loop's maximum without a support),
   the samples in empty space (``σ·δ < 1e-4``), outside the dilated visual hull (the carve
   mask), and the per-packet count (an LLVM loop runs a packet of ``--lanes`` rays until its
   longest ray ends);
@@ -269,6 +270,8 @@ def sample_stats(st, o, d, jitter, lanes: int):
         t0, t1, hit = ray_box(model.bbox_min, model.bbox_max, o, d)
         n, delta = segments(t0, t1, hit, dr.opaque(mi.Float, integ.step_size()))
         off = sample_offset(jitter)
+        k_lo, k_hi = integ.sample_range(o, d, jitter)  # the march visits [k_lo, k_hi) only
+        k_hi = dr.minimum(k_hi, n)
 
         def cond(active, k, T, empty, outside):
             return active
@@ -282,12 +285,13 @@ def sample_stats(st, o, d, jitter, lanes: int):
             _, tr = absorb(T, sigma, delta)
             T *= tr
             k += 1.0
-            active &= (k < n) & (T > eps)
+            active &= (k < k_hi) & (T > eps)
             return active, k, T, empty, outside
 
-        state = (mi.Bool(hit & (n > 0)), mi.Float(0.0), mi.Float(1.0), mi.Float(0.0), mi.Float(0.0))
+        state = (mi.Bool(hit & (n > 0) & (k_lo < k_hi)), mi.Float(k_lo), mi.Float(1.0), mi.Float(0.0),
+                 mi.Float(0.0))
         _, k, _, empty, outside = dr.while_loop(state, cond, body, label="profile_samples")
-        return t0, delta, n, k, empty, outside
+        return t0 + k_lo * delta, delta, n, dr.fmax(k - k_lo, 0.0), empty, outside
 
     with dr.suspend_grad():
         res = count(o, d, jitter)
