@@ -1,6 +1,8 @@
 """Dr.Jit helpers shared by every kernel: safe normalisation and numpy uploads that keep kernels cached."""
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -105,3 +107,22 @@ def jit_kernels(fn) -> list[dict]:
         return list(dr.kernel_history((dr.KernelType.JIT,)))
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, old)
+
+
+@contextmanager
+def local_scatter_reductions():
+    """Within the block, Dr.Jit's scatter-reductions (and so the gradient scatters of gathers
+    and texture lookups) use per-packet local reduction at every array size
+    (``dr.set_expand_threshold(0)``; restored afterwards).
+
+    Dr.Jit's default expands a small target array into one copy per thread and bakes its
+    size into the kernel, so the same adjoint code over grids of another resolution compiles
+    again; with local reductions it is one kernel for every resolution.  On the fit's grids
+    (32³–128³, 2 threads) both modes run equally fast.
+    """
+    old = dr.expand_threshold()
+    dr.set_expand_threshold(0)
+    try:
+        yield
+    finally:
+        dr.set_expand_threshold(old)

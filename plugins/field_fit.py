@@ -43,6 +43,7 @@ from mitsuba.ad.integrators.common import RBIntegrator
 from npr_mi.field.grid import ray_box
 from npr_mi.field.quadrature import T_MIN, absorb, sample_distance, sample_offset, segments
 from npr_mi.fit.losses import normal_consistency
+from npr_mi.jit import upload
 
 
 class FieldFitIntegrator(RBIntegrator):
@@ -112,7 +113,7 @@ class FieldFitIntegrator(RBIntegrator):
         m = np.asarray(mask)
         if m.ndim != 3 or m.dtype != bool or 0 in m.shape:
             raise ValueError(f"mask: expected a non-empty (Z, Y, X) bool grid, got {m.dtype} {m.shape}")
-        self.support = (mi.Bool(np.ascontiguousarray(m).ravel()), tuple(int(s) for s in m.shape))
+        self.support = (upload(m, mi.Bool, bool), tuple(int(s) for s in m.shape))
 
     def _lattice(self, o, d, jitter):
         model = self.model

@@ -213,6 +213,51 @@ def test_support_clipped_march_equals_full_chord():
         integ.set_support(np.ones((4, 4), bool))
 
 
+def test_one_march_kernel_for_every_grid_resolution():
+    """The fit's primal and adjoint marches over grids of 16³ and 32³ are the same kernels (the
+    grid's shape and voxel size enter as opaque values, the gradient scatters reduce locally
+    at every size), so a new stage compiles neither; outside the block Dr.Jit's own scatter
+    setting is back."""
+    from npr_mi.jit import local_scatter_reductions, upload
+
+    default = dr.expand_threshold()
+    hashes = []
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        for res in (16, 32):
+            model = ShadingModel(Field([-1] * 3, [1] * 3, np.zeros((res,) * 3, np.float32)), LIGHTS,
+                                 specular=True)
+            grids = {"sigma": _sphere_sigma(res, 30.0)[..., None], "albedo": np.full((res,) * 3 + (3,), 0.5),
+                     "roughness": np.full((res,) * 3 + (1,), 0.4)}
+            params = {k: upload(v, mi.TensorXf) for k, v in grids.items()}  # aligned, as the fit's
+            dr.enable_grad(*params.values())
+            model.set_params(params)
+            model.refresh_shadows(8)
+            integ = mi.load_dict({"type": "field_fit", "step_scale": 1.0})
+            integ.model = model
+            rng = np.random.default_rng(res)
+            o_np = 3.0 * np.array([0.3, -0.5, 0.8]) + rng.normal(0.0, 0.05, (256, 3))
+            d_np = rng.uniform(-0.6, 0.6, (256, 3)) - o_np
+            d_np /= np.linalg.norm(d_np, axis=1, keepdims=True)
+            o, d, jit = upload(o_np, mi.Point3f), upload(d_np, mi.Vector3f), upload(rng.random(256))
+            dr.kernel_history()  # drop what came before
+            with local_scatter_reductions():
+                assert dr.expand_threshold() == 0
+                with dr.suspend_grad():
+                    L, A = integ.march(dr.ADMode.Primal, o, d, jit)
+                    dr.eval(L, A)
+                integ.march(dr.ADMode.Backward, o, d, jit, δL=mi.Color3f(0.3, -0.2, 0.5), δA=mi.Float(0.7),
+                            L_total=L, A_total=A)
+                dr.eval(dr.grad(params["sigma"]))
+            big = sorted((k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT),
+                         key=lambda k: -k["operation_count"])[:2]  # the adjoint and primal marches
+            hashes.append({k["hash"] for k in big})
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert dr.expand_threshold() == default
+    assert len(hashes[0]) == 2 and hashes[0] == hashes[1]
+
+
 def test_primal_end_sample_bounds_the_adjoint_march():
     """The primal's ``k_end`` (one past each ray's last evaluated sample) as the adjoint's range,
     with the rays in another order, gives the full range's gradients; it never exceeds ``k_hi``

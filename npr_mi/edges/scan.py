@@ -89,7 +89,7 @@ import mitsuba as mi
 import numpy as np
 
 from npr_mi.field.grid import ray_box, ray_box_np
-from npr_mi.jit import safe_normalize
+from npr_mi.jit import safe_normalize, upload
 
 _NONE = 0xFFFFFFFF
 
@@ -338,7 +338,7 @@ def _cached_blocks(field, threshold: float, strict: bool):
     hit = field._occ.get(key)
     if hit is None or hit[0] is not field.sigma:
         b = occupied_blocks(field, threshold, strict)
-        hit = (field.sigma, (mi.Bool(np.ascontiguousarray(b).ravel()), b.shape))
+        hit = (field.sigma, (upload(b, mi.Bool, bool), b.shape))
         field._occ[key] = hit
     return hit[1]
 

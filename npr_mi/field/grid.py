@@ -40,7 +40,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from npr_mi.jit import aligned
+from npr_mi.jit import aligned, upload
 
 #: Upper clamp of the density read from the grid (keeps σ·δ and ∇σ finite).
 SIGMA_MAX = 1e6
@@ -492,11 +492,12 @@ class Field:
 
             return self.eval_sigma(p, active), central_difference_gradient(self, p, active)
         self.lookups["sigma_central"] += 1
-        Z, Y, X = (int(s) for s in tex.shape[:3])
+        # the grid's shape and voxel size enter as opaque values: one kernel for every resolution
+        Z, Y, X = (dr.opaque(mi.Int32, int(s)) for s in tex.shape[:3])
         arr = tex.tensor().array
         active = mi.Bool(active)
         u = self.to_local(p)
-        pos = mi.Vector3f(u.x * X, u.y * Y, u.z * Z) - 0.5
+        pos = mi.Vector3f(u.x * mi.Float(X), u.y * mi.Float(Y), u.z * mi.Float(Z)) - 0.5
         base = dr.floor(pos)
         f = pos - base
         bx, by, bz = mi.Int32(base.x), mi.Int32(base.y), mi.Int32(base.z)
@@ -518,18 +519,20 @@ class Field:
 
             return dr.lerp(dr.lerp(lx(0, 0), lx(1, 0), f.y), dr.lerp(lx(0, 1), lx(1, 1), f.y), f.z)
 
+        inv = [dr.rcp(mi.Float(v)) for v in (X, Y, Z)]
+
         def inside(dx, dy, dz):
-            q = u + mi.ScalarVector3f(dx / X, dy / Y, dz / Z)
+            q = u + mi.Vector3f(dx * inv[0], dy * inv[1], dz * inv[2])
             return dr.all((q >= 0) & (q <= 1))
 
         def value(dx, dy, dz):
             return dr.select(inside(dx, dy, dz), trilinear(dx, dy, dz), 0.0)
 
         sigma = value(0, 0, 0)
-        h = [float(v) for v in self.voxel_size]
-        g = mi.Vector3f((value(1, 0, 0) - value(-1, 0, 0)) * (0.5 / h[0]),
-                        (value(0, 1, 0) - value(0, -1, 0)) * (0.5 / h[1]),
-                        (value(0, 0, 1) - value(0, 0, -1)) * (0.5 / h[2]))
+        s = [dr.opaque(mi.Float, 0.5 / float(v)) for v in self.voxel_size]
+        g = mi.Vector3f((value(1, 0, 0) - value(-1, 0, 0)) * s[0],
+                        (value(0, 1, 0) - value(0, -1, 0)) * s[1],
+                        (value(0, 0, 1) - value(0, 0, -1)) * s[2])
         return sigma, g
 
     def eval_sigma_cubic_grad(self, p: mi.Point3f, active: mi.Bool = True) -> mi.Vector3f:
@@ -612,7 +615,7 @@ class Field:
             return None
         key = mi.variant()
         if key not in self._occ:
-            self._occ[key] = mi.Bool(np.ascontiguousarray(self.occupancy, dtype=bool).ravel())
+            self._occ[key] = upload(self.occupancy, mi.Bool, bool)
         return self._occ[key]
 
     # --- bounds -----------------------------------------------------------

@@ -301,7 +301,7 @@ class ShadingModel:
             # Look the light's transmittance up outside the density shell of the sample
             # itself: inside the shell the path to the light crosses the same optical
             # depth the camera ray did (~1), which would darken every lit surface.
-            u_sh = f.to_local(p + n * (self.shadow_offset * float(np.min(self.voxel_size))))
+            u_sh = f.to_local(p + n * dr.opaque(mi.Float, self.shadow_offset * float(np.min(self.voxel_size))))
         terms = []
         for key, l, E in direct:
             cos = dr.fmax(dr.dot(n, l), 0.0)

@@ -57,7 +57,7 @@ from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.occupancy import sample_support
 from ..field.shading_model import ShadingModel
-from ..jit import upload as upload_array
+from ..jit import local_scatter_reductions, upload as upload_array
 from ..utils import note, progress
 from . import losses
 from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
@@ -319,7 +319,7 @@ def step(st: Stage, it: int) -> tuple[float, float]:
         if st.support_sort:
             # rays in order of their sample count: the SIMD packets of the march then hold
             # rays of similar length (a packet runs as long as its longest ray)
-            perm = mi.UInt32(np.argsort(np.array(k_range[1] - k_range[0]), kind="stable").astype(np.uint32))
+            perm = upload_array(np.argsort(np.array(k_range[1] - k_range[0]), kind="stable"), mi.UInt32, np.uint32)
             o, d, target, alpha, jitter = (dr.gather(type(v), v, perm) for v in (o, d, target, alpha, jitter))
             k_range = tuple(dr.gather(mi.Float, k, perm) for k in k_range)
         dr.eval(k_range)
@@ -341,7 +341,7 @@ def step(st: Stage, it: int) -> tuple[float, float]:
         # the adjoint march visits exactly the primal's samples: rays in order of how many
         # the primal evaluated, so that a SIMD packet holds rays that stop together
         k_lo = k_range[0]
-        perm = mi.UInt32(np.argsort(np.array(k_end - k_lo), kind="stable").astype(np.uint32))
+        perm = upload_array(np.argsort(np.array(k_end - k_lo), kind="stable"), mi.UInt32, np.uint32)
         o, d, jitter, δL, δA, L, A, k_lo, k_end = (dr.gather(type(v), v, perm) for v in
                                                     (o, d, jitter, δL, δA, L, A, k_lo, k_end))
         st.integrator.march(dr.ADMode.Backward, o, d, jitter, δL=δL, δA=δA, L_total=L, A_total=A,
@@ -503,7 +503,8 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         bar = progress(range(st.iterations), desc=f"{desc} {st.resolution}³"
                        + ("" if st.kind == "grid" else " " + st.kind), leave=False)
         for it in bar:
-            lv, mv = step(st, it)
+            with local_scatter_reductions():  # one adjoint kernel for every stage's grids
+                lv, mv = step(st, it)
             losses_.append(lv)
             mses.append(mv)
             if it % 10 == 0 or it == st.iterations - 1:

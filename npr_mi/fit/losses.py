@@ -57,6 +57,7 @@ import numpy as np
 
 from ..field.normals import blurred_occupancy
 from ..field.sh import sh_basis, sh_count
+from ..jit import upload
 
 #: Opacity clip of :func:`opacity_entropy` (keeps ``log`` and its derivative finite).
 ENTROPY_EPS = 1e-4
@@ -102,7 +103,7 @@ def env_negativity(env: mi.Float, degree: int, n_dirs: int = ENV_DIRECTIONS) -> 
     for c in range(3):
         L = mi.Float(0.0)
         for k in range(K):
-            L = L + _env_coeff(env, k, c) * mi.Float(basis[k].astype(np.float32))
+            L = L + _env_coeff(env, k, c) * upload(basis[k])
         total = total + dr.mean(dr.square(dr.minimum(L, 0.0)))
     return total
 
