@@ -164,6 +164,22 @@ def test_radiative_backprop_equals_plain_autodiff():
         np.testing.assert_allclose(g, ref[k], rtol=2e-3, atol=2e-4 * np.abs(ref[k]).max(), err_msg=k)
 
 
+def _ball_march(sigma, res, seed, spread):
+    """A specular ball model, its ``field_fit`` integrator and 256 rays from a sphere of radius 3
+    aimed at points of ``[-spread, spread]³`` (numpy ``rng`` returned for more draws)."""
+    model, params = _grad_model(sigma, res=res, specular=True)
+    integ = mi.load_dict({"type": "field_fit", "step_scale": 0.5, "normal_weight": 1.0})
+    integ.model = model
+    rng = np.random.default_rng(seed)
+    o_np = rng.normal(size=(256, 3))
+    o_np = 3.0 * o_np / np.linalg.norm(o_np, axis=1, keepdims=True)
+    d_np = rng.uniform(-spread, spread, size=(256, 3)) - o_np
+    d_np /= np.linalg.norm(d_np, axis=1, keepdims=True)
+    f = lambda a: mi.Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
+    o = mi.Point3f(*[f(o_np[:, i]) for i in range(3)])
+    d = mi.Vector3f(*[f(d_np[:, i]) for i in range(3)])
+    return model, params, integ, (o, d, f(rng.random(256))), rng, f
+
 def test_support_clipped_march_equals_full_chord():
     """Marching only the samples inside the support gives the full chord's values bit for bit
     and the same gradient on every texel that may hold density."""
@@ -172,18 +188,7 @@ def test_support_clipped_march_equals_full_chord():
     res = 16
     sigma = _sphere_sigma(res, 30.0)
     sigma[sigma < 1.0] = 0.0  # empty outside a ball: the support is a strict subset of the box
-    model, params = _grad_model(sigma, res=res, specular=True)
-    integ = mi.load_dict({"type": "field_fit", "step_scale": 0.5, "normal_weight": 1.0})
-    integ.model = model
-    rng = np.random.default_rng(5)
-    o_np = rng.normal(size=(256, 3))
-    o_np = 3.0 * o_np / np.linalg.norm(o_np, axis=1, keepdims=True)
-    d_np = rng.uniform(-1.0, 1.0, size=(256, 3)) - o_np  # aimed anywhere in the box
-    d_np /= np.linalg.norm(d_np, axis=1, keepdims=True)
-    f = lambda a: mi.Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
-    o = mi.Point3f(*[f(o_np[:, i]) for i in range(3)])
-    d = mi.Vector3f(*[f(d_np[:, i]) for i in range(3)])
-    jit = f(rng.random(256))
+    model, params, integ, (o, d, jit), _, _ = _ball_march(sigma, res, 5, 1.0)  # aimed anywhere in the box
     texels = sigma > 0
     support = sample_support(texels)
     assert 0.05 < support.mean() < 0.9 and not np.array_equal(support, texels)
@@ -264,18 +269,7 @@ def test_primal_end_sample_bounds_the_adjoint_march():
     and stops short of it where the transmittance fell below ε."""
     res = 16
     sigma = _sphere_sigma(res, 30.0)
-    model, params = _grad_model(sigma, res=res, specular=True)
-    integ = mi.load_dict({"type": "field_fit", "step_scale": 0.5, "normal_weight": 1.0})
-    integ.model = model
-    rng = np.random.default_rng(7)
-    o_np = rng.normal(size=(256, 3))
-    o_np = 3.0 * o_np / np.linalg.norm(o_np, axis=1, keepdims=True)
-    d_np = rng.uniform(-0.6, 0.6, size=(256, 3)) - o_np
-    d_np /= np.linalg.norm(d_np, axis=1, keepdims=True)
-    f = lambda a: mi.Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
-    o = mi.Point3f(*[f(o_np[:, i]) for i in range(3)])
-    d = mi.Vector3f(*[f(d_np[:, i]) for i in range(3)])
-    jit = f(rng.random(256))
+    model, params, integ, (o, d, jit), rng, f = _ball_march(sigma, res, 7, 0.6)
     δ_np = rng.uniform(-1.0, 1.0, size=(256, 4))  # per-ray adjoints: a permutation must carry them
     δL, δA = mi.Color3f(*[f(δ_np[:, i]) for i in range(3)]), f(δ_np[:, 3])
     with dr.suspend_grad():
