@@ -26,7 +26,8 @@ present, replace the dense ones in its bricks.  Everywhere else the dense grids 
 :attr:`Field.lattice_voxel_size`, and bounds and export read :meth:`Field.lattice_sigma`.
 
 Lookup accounting: every σ/albedo/roughness/normal lookup traced into a
-kernel increments ``Field.lookups[name]`` (a ``collections.Counter``).  A
+kernel increments ``Field.lookups[name]`` (a ``collections.Counter``; the shared
+32-texel stencil of :meth:`Field.eval_sigma_central` counts as ``sigma_central``).  A
 symbolic loop traces its body once, so the counts say which lookups a kernel
 contains; the renderer's tests use them to prove that unrequested AOVs cost
 nothing.

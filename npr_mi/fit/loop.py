@@ -16,8 +16,11 @@ Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
    around the hull carve, or around σ's non-zero texels when σ is fixed), in order of
    the rays' sample counts (the primal by the length of that range, the adjoint by the
    samples the primal evaluated before its transmittance fell below ε, so that a SIMD
-   packet holds rays that stop together: 1.3× faster on spot), and the total variation sums only the voxel pairs touching
-   those texels — the same values and σ gradients as over the whole chord and grid;
+   packet holds rays that stop together: 1.3× faster on spot), and the total variation
+   sums only the voxel pairs touching those texels — the same values and σ gradients as
+   over the whole chord and grid.  The steps run with local gradient reductions
+   (:func:`npr_mi.jit.local_scatter_reductions`), so that every grid stage marches with the
+   same two compiled kernels;
 4. a checkpoint (atomic) of the stage result.
 
 After the grid stages, an optional band stage (``band_factor``, ``band_iterations``) refines σ
