@@ -10,6 +10,7 @@ from npr_mi.field.normals import smoothed_normals
 from npr_mi.field.shading_model import ShadingModel, render_rgb, shades_with_normal_grid
 from npr_mi.fit import FitData, field_box, fit_field
 from npr_mi.fit.checkpoint import checkpoint_path
+from npr_mi.jit import upload
 from npr_mi.fit.config import FitConfig, LossWeights, preset
 from npr_mi.fit.hull import hull_mask, visual_hull
 from npr_mi.field.sh import constant_radiance_coeffs, sh_basis, sh_irradiance
@@ -90,12 +91,12 @@ def test_visual_hull_contains_sphere_and_carves_outside(sphere_data):
 def _grad_model(sigma, res=16, specular=False):
     field = Field([-1] * 3, [1] * 3, np.zeros((res, res, res), np.float32))
     m = ShadingModel(field, LIGHTS, specular=specular)
-    s = mi.TensorXf(np.ascontiguousarray(sigma, np.float32)[..., None])
-    a = mi.TensorXf(np.full((res, res, res, 3), 0.5, np.float32))
+    s = upload(np.asarray(sigma)[..., None], mi.TensorXf)  # aligned, as the fit's
+    a = upload(np.full((res, res, res, 3), 0.5), mi.TensorXf)
     dr.enable_grad(s, a)
     params = {"sigma": s, "albedo": a}
     if specular:
-        r = mi.TensorXf(np.full((res, res, res, 1), 0.4, np.float32))
+        r = upload(np.full((res, res, res, 1), 0.4), mi.TensorXf)
         dr.enable_grad(r)
         params["roughness"] = r
     m.set_params(params)
@@ -110,7 +111,7 @@ def _rays(n=64, seed=0):
     tgt = rng.uniform(-0.6, 0.6, size=(n, 3))
     d = tgt - o
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    f = lambda a: mi.Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
+    f = upload
     return (mi.Point3f(f(o[:, 0]), f(o[:, 1]), f(o[:, 2])),
             mi.Vector3f(f(d[:, 0]), f(d[:, 1]), f(d[:, 2])), f(rng.random(n)))
 
@@ -175,7 +176,7 @@ def _ball_march(sigma, res, seed, spread):
     o_np = 3.0 * o_np / np.linalg.norm(o_np, axis=1, keepdims=True)
     d_np = rng.uniform(-spread, spread, size=(256, 3)) - o_np
     d_np /= np.linalg.norm(d_np, axis=1, keepdims=True)
-    f = lambda a: mi.Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
+    f = upload
     o = mi.Point3f(*[f(o_np[:, i]) for i in range(3)])
     d = mi.Vector3f(*[f(d_np[:, i]) for i in range(3)])
     return model, params, integ, (o, d, f(rng.random(256))), rng, f
@@ -223,7 +224,7 @@ def test_one_march_kernel_for_every_grid_resolution():
     grid's shape and voxel size enter as opaque values, the gradient scatters reduce locally
     at every size), so a new stage compiles neither; outside the block Dr.Jit's own scatter
     setting is back."""
-    from npr_mi.jit import local_scatter_reductions, upload
+    from npr_mi.jit import local_scatter_reductions
 
     default = dr.expand_threshold()
     hashes = []
