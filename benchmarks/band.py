@@ -87,28 +87,16 @@ def run_scene(scene: str, args) -> dict:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    from benchmarks._report import bar_panels
 
     scenes = list(results["scenes"])
     held = set(results["held_out"])
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for ax, key, label in zip(axes, ("normal_mae_deg", "albedo_psnr", "fit_seconds"),
-                              ("normal MAE (°)", "albedo PSNR (dB)", "fit seconds")):
-        x = np.arange(len(scenes))
-        for i, mode in enumerate(MODES):
-            ax.bar(x + (i - 0.5) * 0.38, [results["scenes"][s][mode][key] for s in scenes], 0.38, label=mode)
-        ax.set_xticks(x, [s + ("*" if s in held else "") for s in scenes], rotation=30)
-        ax.set_title(label)
-    axes[0].legend()
-    fig.suptitle("dense 128³ vs sparse band 256³ (* not tuned on)")
-    fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    bar_panels(path, scenes, MODES,
+               [("normal MAE (°)", "normal_mae_deg"), ("albedo PSNR (dB)", "albedo_psnr"),
+                ("fit seconds", "fit_seconds")],
+               lambda s, mode, key: results["scenes"][s][mode][key],
+               "dense 128³ vs sparse band 256³ (* not tuned on)",
+               tick_labels=[s + ("*" if s in held else "") for s in scenes])
 
 
 def main(argv=None) -> int:

@@ -105,32 +105,19 @@ def run_scene(scene: str, args) -> dict:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
+    from benchmarks._report import bar_panels
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    panels = [("psnr (dataset lights)", ("dataset", "psnr")), ("psnr (fitted lights)", ("fitted", "psnr")),
+              ("albedo psnr", ("dataset", "albedo_psnr")), ("normal MAE (°)", ("dataset", "normal_mae_deg")),
+              ("mask IoU", ("dataset", "mask_iou"))]
 
-    scenes = list(results["scenes"])
-    panels = [("psnr (dataset lights)", "dataset", "psnr"), ("psnr (fitted lights)", "fitted", "psnr"),
-              ("albedo psnr", "dataset", "albedo_psnr"), ("normal MAE (°)", "dataset", "normal_mae_deg"),
-              ("mask IoU", "dataset", "mask_iou")]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.6))
-    x = np.arange(len(scenes))
-    for ax, (title, lights, key) in zip(axes, panels):
-        for j, mode in enumerate(MODES):
-            vals = [((results["scenes"][s].get(mode) or {}).get(lights) or {}).get(key) for s in scenes]
-            vals = [np.nan if v is None else v for v in vals]
-            ax.bar(x + (j - 0.5) * 0.38, vals, 0.38, label=mode)
-        ax.set_xticks(x, scenes)
-        ax.set_title(title)
-        if key == "mask_iou":
-            ax.set_ylim(0.9, 1.0)
-    axes[0].legend()
-    fig.suptitle(f"known vs hidden lights ({results['preset']} preset)")
-    fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    def value(s, mode, key):
+        lights, k = key
+        return ((results["scenes"][s].get(mode) or {}).get(lights) or {}).get(k)
+
+    bar_panels(path, list(results["scenes"]), MODES, panels, value,
+               f"known vs hidden lights ({results['preset']} preset)", ylims={("dataset", "mask_iou"): (0.9, 1.0)},
+               panel_width=4.0)
 
 
 def _iterations(s: str) -> tuple:
