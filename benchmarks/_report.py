@@ -55,3 +55,14 @@ def bar_panels(path, scenes, modes, panels, value, suptitle: str, tick_labels=No
     with atomic_path(Path(path), suffix=".png") as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
+
+
+def scene_dirs(tool: str, data_dir, scene: str, out_dir) -> tuple[Path, Path]:
+    """``(dataset folder, output folder)`` of a benchmark's scene: a missing dataset exits with
+    one line naming it; the output folder is created."""
+    ds = Path(data_dir) / scene
+    if not ds.is_dir():
+        raise SystemExit(f"{tool}: error: dataset {ds} does not exist (make it with npr-mi dataset)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return ds, out

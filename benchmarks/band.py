@@ -50,11 +50,9 @@ def _rss_mb() -> float:
 
 
 def run_scene(scene: str, args) -> dict:
-    ds = Path(args.data_dir) / scene
-    if not ds.is_dir():
-        raise SystemExit(f"band.py: error: dataset {ds} does not exist (make it with npr-mi dataset)")
-    out = Path(args.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from benchmarks._report import scene_dirs
+
+    ds, out = scene_dirs("band.py", args.data_dir, scene, args.out_dir)
     rows = {}
     for mode, over in MODES.items():
         cfg = make_preset(args.preset, **over)

@@ -61,11 +61,9 @@ def _sun_angle(meta: dict, lights_file: Path) -> float | None:
 
 
 def run_scene(scene: str, args) -> dict:
-    ds = Path(args.data_dir) / scene
-    if not ds.is_dir():
-        raise SystemExit(f"lights.py: error: dataset {ds} does not exist (make it with npr-mi dataset)")
-    out = Path(args.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from benchmarks._report import scene_dirs
+
+    ds, out = scene_dirs("lights.py", args.data_dir, scene, args.out_dir)
     cfg = make_preset(args.preset)
     if args.config is not None:
         cfg = FitConfig.from_dict(json.loads(Path(args.config).read_text()), base=cfg)
