@@ -80,7 +80,7 @@ def test_hull_mask_of_one_voxel_is_its_block_dilated():
 # rate make them flicker between 0 and lr; a smaller rate over more steps descends (measured 0.49)
 @pytest.mark.parametrize("term,iterations,lr", [("alpha", 25, 8.0), ("entropy", 60, 2.0)])
 def test_a_ray_term_alone_lowers_itself(data, term, iterations, lr):
-    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "normal", "entropy")}
+    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "tv_albedo_l1", "normal", "entropy")}
     w = LossWeights(**{**zero, term: 1.0})
     res = fit_field(data, _tiny(resolutions=(16,), iterations=(iterations,), batch_rays=1024, weights=w,
                                 lr_sigma=lr, hull_carve=False), seed=1)
@@ -204,7 +204,7 @@ def test_albedo_shading_term_alone_unbakes_the_light_from_the_albedo(data):
     from npr_mi.fit.loop import _model_for, begin_stage, step
     from npr_mi.fit.params import initial_params, stage_field
 
-    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "normal", "entropy")}
+    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "tv_albedo_l1", "normal", "entropy")}
     cfg = _tiny(resolutions=(16,), iterations=(40,), tv_every=1, frozen=("sigma",),
                 weights=LossWeights(**zero, albedo_shading=1.0))
     hidden = FitData(data.cameras, data.images, [], data.bbox_min, data.bbox_max, diffuse_only=True)
@@ -243,3 +243,56 @@ def test_albedo_shading_term_alone_unbakes_the_light_from_the_albedo(data):
     integ.model = known
     st1, _ = begin_stage(0, params, data, cfg, known, integ, Rays(data, cfg.background), None, 0)
     assert st1.surface is None
+
+
+def test_l1_albedo_tv_weight_reaches_the_fit_and_lowers_the_albedo_variation(data):
+    """``weights.tv_albedo_l1`` with σ fixed: from the same noisy albedo, steps with the term end
+    with a lower L1 total variation of the albedo than the same steps without it, and stay
+    finite in [0, 1]."""
+    from npr_mi.fit import losses
+    from npr_mi.fit.data import Rays
+    from npr_mi.fit.loop import _model_for, begin_stage, step
+    from npr_mi.fit.params import initial_params, stage_field
+
+    rng = np.random.default_rng(7)
+    end = {}
+    for w in (0.0, 1.0):
+        cfg = _tiny(resolutions=(16,), iterations=(12,), tv_every=1, frozen=("sigma",),
+                    weights=LossWeights(tv_albedo_l1=w))
+        params = initial_params(data, cfg, False, unknown_lights=False)
+        if not end:
+            noise = rng.uniform(-0.2, 0.2, params["albedo"].shape).astype(np.float32)
+        params["albedo"] = np.clip(params["albedo"] + noise, 0.0, 1.0)
+        model = _model_for(data, cfg, stage_field(data, params), False)
+        integ = mi.load_dict({"type": "field_fit", "step_scale": 0.75})
+        integ.model = model
+        st, _ = begin_stage(0, params, data, cfg, model, integ, Rays(data, cfg.background), None, 0)
+        tv0 = float(losses.total_variation(st.opt["albedo"], st.tv_pairs, eps=losses.TV_L1_EPS)[0])
+        for it in range(cfg.iterations[0]):
+            step(st, it)
+        a = np.array(st.opt["albedo"])
+        assert np.all(np.isfinite(a)) and a.min() >= 0.0 and a.max() <= 1.0
+        end[w] = float(losses.total_variation(st.opt["albedo"], st.tv_pairs, eps=losses.TV_L1_EPS)[0])
+        assert tv0 > 0.0
+    assert end[1.0] < 0.8 * end[0.0]
+
+
+def test_l1_albedo_tv_is_not_used_where_density_is_fitted(data, monkeypatch):
+    """The L1 albedo prior acts only in stages that fit no density: a fit whose grid stages fit σ
+    never evaluates it, and its refinement stage (σ fixed) does."""
+    from npr_mi.fit import loop, losses
+
+    calls = []
+    tv = losses.total_variation
+
+    def counting(t, pairs=None, eps=None):
+        if eps is not None:
+            calls.append(loop.__name__)
+        return tv(t, pairs, eps=eps)
+
+    monkeypatch.setattr(losses, "total_variation", counting)
+    w = LossWeights(tv_albedo_l1=1.0)
+    fit_field(data, _tiny(resolutions=(16,), iterations=(4,), tv_every=1, refine_iterations=0, weights=w))
+    assert calls == []
+    fit_field(data, _tiny(resolutions=(16,), iterations=(4,), tv_every=1, refine_iterations=3, weights=w))
+    assert len(calls) == 3

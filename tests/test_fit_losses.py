@@ -126,6 +126,44 @@ def test_total_variation_value_and_gradient():
         losses.total_variation(mi.TensorXf(np.zeros((4, 4, 4), np.float32)))
 
 
+def test_l1_total_variation_value_gradient_and_step_against_ramp():
+    """The Charbonnier TV matches its numpy formula (value, gradient, over pairs), is finite
+    at zero differences, and costs a sharp step as much as a ramp of the same rise, where the
+    squared TV costs the step far more: the prior that lets albedo keep texture edges."""
+    eps = 1e-2
+    x = RNG.normal(size=(3, 4, 5, 2))
+
+    def tv1(a):
+        return sum(np.mean(np.sqrt(np.diff(a, axis=ax) ** 2 + eps * eps) - eps) for ax in range(3))
+
+    t = mi.TensorXf(np.ascontiguousarray(x, np.float32))
+    dr.enable_grad(t)
+    v = losses.total_variation(t, eps=eps)
+    dr.backward(v)
+    assert v[0] == pytest.approx(tv1(x), rel=1e-5)
+    np.testing.assert_allclose(np.array(dr.grad(t)).reshape(x.shape), _fd(tv1, x), rtol=1e-3, atol=1e-6)
+    # over all pairs of a full mask: the same value
+    full = losses.tv_pairs(np.ones(x.shape[:3], bool))
+    assert float(losses.total_variation(mi.TensorXf(np.ascontiguousarray(x, np.float32)), full, eps=eps)[0]) \
+        == pytest.approx(tv1(x), rel=1e-5)
+    # constant grid: value 0, gradient 0 and finite
+    c = mi.TensorXf(np.full((4, 4, 4, 1), 0.5, np.float32))
+    dr.enable_grad(c)
+    vc = losses.total_variation(c, eps=eps)
+    dr.backward(vc)
+    assert vc[0] == 0.0 and np.all(np.array(dr.grad(c)) == 0.0)
+    # a step of height 1 between x = 3 and 4 against a ramp rising by 1 over the 8 voxels
+    xs = np.arange(8, dtype=np.float32)
+    step = np.broadcast_to((xs >= 4).astype(np.float32)[None, None, :, None], (4, 4, 8, 1))
+    ramp = np.broadcast_to((xs / 7.0)[None, None, :, None], (4, 4, 8, 1))
+    cost = {(k, e): float(losses.total_variation(mi.TensorXf(np.ascontiguousarray(g)), eps=e)[0])
+            for k, g in (("step", step), ("ramp", ramp)) for e in (1e-3, None)}
+    assert cost[("step", 1e-3)] == pytest.approx(cost[("ramp", 1e-3)], rel=0.01)
+    assert cost[("step", None)] > 6.0 * cost[("ramp", None)]
+    with pytest.raises(ValueError, match="eps"):
+        losses.total_variation(t, eps=0.0)
+
+
 def test_normal_prior_value_and_gradient():
     n = RNG.normal(size=(3, 3, 3, 3))
     ref = RNG.normal(size=(3, 3, 3, 3))

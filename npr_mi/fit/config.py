@@ -38,6 +38,15 @@ class LossWeights:
     :attr:`FitConfig.sigma_init`): the fit divides it by ``k²`` for world densities."""
     tv_albedo: float = 1e-3
     """Total variation of the albedo grid."""
+    tv_albedo_l1: float = 1.0
+    """L1 total variation of the albedo grid (Charbonnier, ε = :data:`~npr_mi.fit.losses.TV_L1_EPS`,
+    scaled to a 128³ grid, see :data:`~npr_mi.fit.losses.TV_L1_RES`), in the stages that fit no
+    density (the refinement stage): a step costs its height whatever its width, so an albedo that
+    changes in steps (a texture's edges, a part's material) is cheap, and one that absorbs shading
+    errors wiggle by wiggle is not.  Alongside σ it steered the geometry (Adam makes its small
+    gradients in empty voxels full-size steps): a gap between two slabs stayed filled, fandisk's
+    normals lost 0.7°; hence only where σ is fixed.  At 1 (``default``, ``quality``) albedo gains
+    0.4–0.9 dB on the tuning scenes for up to 0.2 dB of test PSNR."""
     normal: float = 1e-3
     """Normal consistency: ``Σ_i w_i max(0, n_i · ω)²`` over the samples of a ray, ω the ray
     direction (:func:`~npr_mi.fit.losses.normal_consistency`, back-propagated inside the march)."""
@@ -368,6 +377,7 @@ PRESET_TABLE = {
     "weights.alpha":        (1.0,           1.0,               1.0, 1.0, 1.0),
     "weights.tv_sigma":     (1e-6,          1e-6,              1e-6, 1e-06, 1e-06),
     "weights.tv_albedo":    (1e-3,          1e-3,              1e-3, 0.001, 0.001),
+    "weights.tv_albedo_l1": (0.0,           1.0,               1.0, 0.0, 0.0),
     "weights.normal":       (1e-3,          1e-3,              1e-3, 0.001, 0.001),
     "weights.entropy":      (1e-3,          1e-3,              1e-3, 0.001, 0.001),
     "weights.normal_prior": (1.0,           1.0,               1.0, 1.0, 1.0),

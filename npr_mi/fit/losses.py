@@ -13,7 +13,9 @@ per grid:
 * :func:`total_variation` — the sum over the three axes of the mean squared
   forward difference of a ``(Z, Y, X, C)`` tensor (optionally summed over only the
   pairs of voxels :func:`tv_pairs` lists, still divided by the full count: exactly the
-  whole grid's value and gradient where every other pair is constant, e.g. zero);
+  whole grid's value and gradient where every other pair is constant, e.g. zero); with
+  ``eps``, of the Charbonnier penalty ``√(d² + ε²) − ε`` instead of ``d²``: the L1 total
+  variation, under which a step costs its height whatever its width;
 * :func:`normal_prior` — the mean squared distance of a normal grid to a fixed one;
 
 per unknown-light parameter vector (``env``: SH radiance coefficients, 3 per
@@ -65,6 +67,13 @@ ENTROPY_EPS = 1e-4
 ENV_DIRECTIONS = 64
 #: Regulariser of the light-term denominators (keeps them finite for an all-zero light).
 LIGHT_EPS = 1e-6
+#: ε of the Charbonnier penalty of the L1 total variation (:func:`total_variation`; albedo units).
+TV_L1_EPS = 1e-3
+#: Grid resolution at which ``weights.tv_albedo_l1`` applies as given.  A mean of absolute
+#: differences over an ``R³`` grid falls as ``1 / R`` for the same albedo (edges have area
+#: ``∝ R²``, pairs number ``∝ R³``), so the fit multiplies it by ``R / TV_L1_RES``: the same
+#: ``∫ |∇ρ| dV`` costs the same at every stage.
+TV_L1_RES = 128
 _Y00 = 0.28209479177387814  # the constant SH basis function
 
 
@@ -200,12 +209,18 @@ def tv_pairs(mask: np.ndarray) -> dict:
     return out
 
 
-def total_variation(t: mi.TensorXf, pairs: dict | None = None) -> mi.Float:
-    """Sum over the three grid axes of the mean squared forward difference of a (Z, Y, X, C) tensor.
+def total_variation(t: mi.TensorXf, pairs: dict | None = None, eps: float | None = None) -> mi.Float:
+    """Sum over the three grid axes of the mean penalty of the forward differences of a (Z, Y, X, C) tensor.
 
-    With ``pairs`` (:func:`tv_pairs` of the same grid shape) only the listed pairs are summed,
-    each axis still divided by its full count of pairs times ``C``.
+    The penalty of a difference ``d`` is ``d²``, or with ``eps`` the Charbonnier (smoothed
+    absolute value) ``√(d² + ε²) − ε``: an L1 total variation, which costs a step by its height
+    whatever its width and so favours piecewise-constant grids.  With ``pairs`` (:func:`tv_pairs`
+    of the same grid shape) only the listed pairs are summed, each axis still divided by its full
+    count of pairs times ``C``.
     """
+    if eps is not None and not eps > 0:
+        raise ValueError(f"eps: expected > 0, got {eps}")
+    pen = dr.square if eps is None else (lambda d: dr.sqrt(dr.square(d) + eps * eps) - eps)
     if len(t.shape) != 4:
         raise ValueError(f"t: expected a (Z, Y, X, C) tensor, got shape {tuple(t.shape)}")
     if pairs is not None:
@@ -219,7 +234,7 @@ def total_variation(t: mi.TensorXf, pairs: dict | None = None) -> mi.Float:
             for c in range(C):
                 a = dr.gather(mi.Float, t.array, idx * C + c)
                 b = dr.gather(mi.Float, t.array, (idx + stride) * C + c)
-                part = part + dr.sum(dr.square(b - a))
+                part = part + dr.sum(pen(b - a))
             total = total + part * (1.0 / (count * C))
         return total
     total = None
@@ -229,7 +244,7 @@ def total_variation(t: mi.TensorXf, pairs: dict | None = None) -> mi.Float:
         sl_a[ax] = slice(1, None)
         sl_b[ax] = slice(None, -1)
         d = t[tuple(sl_a)] - t[tuple(sl_b)]
-        m = dr.mean(dr.square(d.array))
+        m = dr.mean(pen(d.array))
         total = m if total is None else total + m
     return total
 
