@@ -45,8 +45,9 @@ class LossWeights:
     changes in steps (a texture's edges, a part's material) is cheap, and one that absorbs shading
     errors wiggle by wiggle is not.  Alongside σ it steered the geometry (Adam makes its small
     gradients in empty voxels full-size steps): a gap between two slabs stayed filled, fandisk's
-    normals lost 0.7°; hence only where σ is fixed.  At 1 (``default``, ``quality``) albedo gains
-    0.4–0.9 dB on the tuning scenes for up to 0.2 dB of test PSNR."""
+    normals lost 0.7°; hence only where σ is fixed.  At 1 (``default``, ``quality``, ``fine``)
+    albedo gains 0.4–0.9 dB on the tuning scenes for at most 0.23 dB of test PSNR; ``fast`` has
+    no refinement stage and keeps 0."""
     normal: float = 1e-3
     """Normal consistency: ``Σ_i w_i max(0, n_i · ω)²`` over the samples of a ray, ω the ray
     direction (:func:`~npr_mi.fit.losses.normal_consistency`, back-propagated inside the march)."""
