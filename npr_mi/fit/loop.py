@@ -352,25 +352,23 @@ def step(st: Stage, it: int) -> tuple[float, float]:
     # grid regularisers (total variation every tv_every-th step with tv_every× the weight)
     reg = []
     if it % cfg.tv_every == 0:
-        # the L1 albedo prior only where no density is fitted (the refinement): alongside σ, Adam
-        # makes its small gradients in empty and half-empty voxels full-size albedo steps, and
-        # these steered the geometry (two slabs' gap stayed filled; fandisk's normals +0.7°)
-        fits_density = any(k in opt for k in ("sigma", "band_sigma"))
         if w.tv_sigma > 0 and "sigma" in opt:
             reg.append((cfg.tv_every * w.tv_sigma) * losses.total_variation(opt["sigma"], st.tv_pairs))
         if w.tv_albedo > 0 and "albedo" in opt:
             reg.append((cfg.tv_every * w.tv_albedo) * losses.total_variation(opt["albedo"], st.tv_pairs))
-        if w.tv_albedo_l1 > 0 and "albedo" in opt and not fits_density:
-            k_res = opt["albedo"].shape[0] / losses.TV_L1_RES
-            reg.append((cfg.tv_every * w.tv_albedo_l1 * k_res)
-                       * losses.total_variation(opt["albedo"], st.tv_pairs, eps=losses.TV_L1_EPS))
         for k, wk in (("band_sigma", w.tv_sigma), ("band_albedo", w.tv_albedo)):
             if wk > 0 and k in opt:
                 reg.append((cfg.tv_every * wk) * losses.total_variation(opt[k], st.band["pairs"]))
-        if w.tv_albedo_l1 > 0 and "band_albedo" in opt and not fits_density:  # lattice: band_factor × the last grid's
-            k_res = cfg.resolutions[-1] * cfg.band_factor / losses.TV_L1_RES
-            reg.append((cfg.tv_every * w.tv_albedo_l1 * k_res)
-                       * losses.total_variation(opt["band_albedo"], st.band["pairs"], eps=losses.TV_L1_EPS))
+        # the L1 albedo prior only where no density is fitted (the refinement): alongside σ, Adam
+        # makes its small gradients in empty and half-empty voxels full-size albedo steps, and
+        # these steered the geometry (two slabs' gap stayed filled; fandisk's normals +0.7°)
+        if w.tv_albedo_l1 > 0 and not any(k in opt for k in ("sigma", "band_sigma")):
+            R = cfg.resolutions[-1]  # the dense grid's; the band's lattice is band_factor× finer
+            for k, res in (("albedo", R), ("band_albedo", R * cfg.band_factor)):
+                if k in opt:
+                    pairs = st.band["pairs"] if k.startswith("band_") else st.tv_pairs
+                    reg.append((cfg.tv_every * w.tv_albedo_l1 * res / losses.TV_L1_RES)
+                               * losses.total_variation(opt[k], pairs, eps=losses.TV_L1_EPS))
         if st.surface is not None:
             sf = st.surface
             with dr.suspend_grad():
