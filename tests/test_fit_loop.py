@@ -194,15 +194,26 @@ def test_a_stage_stops_when_its_loss_flattens(data):
     assert cut.field.meta["fit_stats"][0]["iterations"] == 4
 
 
+def _first_stage(data, cfg, params):
+    """The model and the first stage of a fit of ``data`` from ``params`` (no checkpoint)."""
+    from npr_mi.fit.data import Rays
+    from npr_mi.fit.loop import _model_for, begin_stage
+    from npr_mi.fit.params import stage_field
+
+    model = _model_for(data, cfg, stage_field(data, params), False)
+    integ = mi.load_dict({"type": "field_fit", "step_scale": 0.75})
+    integ.model = model
+    return model, begin_stage(0, params, data, cfg, model, integ, Rays(data, cfg.background), None, 0)[0]
+
+
 def test_albedo_shading_term_alone_unbakes_the_light_from_the_albedo(data):
     """Unknown lights: an albedo made brighter where the sun lights the sphere; the term alone
     flattens it (and is not used with known lights)."""
     from npr_mi.field.normals import normal_blur_voxels
     from npr_mi.fit import losses
-    from npr_mi.fit.data import Rays
     from npr_mi.fit.hull import world_config
-    from npr_mi.fit.loop import _model_for, begin_stage, step
-    from npr_mi.fit.params import initial_params, stage_field
+    from npr_mi.fit.loop import step
+    from npr_mi.fit.params import initial_params
 
     zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "tv_albedo_l1", "normal", "entropy")}
     cfg = _tiny(resolutions=(16,), iterations=(40,), tv_every=1, frozen=("sigma",),
@@ -216,10 +227,7 @@ def test_albedo_shading_term_alone_unbakes_the_light_from_the_albedo(data):
     shade = np.maximum(sv["normal"] @ l, 0.0)
     alb = params["albedo"].reshape(-1, 3)
     alb[sv["index"]] = (0.25 + 0.5 * shade)[:, None] * np.array([1.0, 0.8, 0.6])
-    model = _model_for(hidden, cfg, stage_field(hidden, params), False)
-    integ = mi.load_dict({"type": "field_fit", "step_scale": 0.75})
-    integ.model = model
-    st, _ = begin_stage(0, params, hidden, cfg, model, integ, Rays(hidden, cfg.background), None, 0)
+    model, st = _first_stage(hidden, cfg, params)
     assert st.surface is not None and dr.width(st.surface["index"]) == len(sv["index"])
 
     def beta2():
@@ -237,11 +245,9 @@ def test_albedo_shading_term_alone_unbakes_the_light_from_the_albedo(data):
     assert np.all(np.isfinite(a)) and np.all((a >= 0) & (a <= 1))
     # off (weight 0), or known lights: no surface set, no work
     cfg0 = cfg.replace(weights=LossWeights(**{**zero, "alpha": 1.0, "albedo_shading": 0.0}))
-    st0, _ = begin_stage(0, params, hidden, cfg0, model, integ, Rays(hidden, cfg.background), None, 0)
+    _, st0 = _first_stage(hidden, cfg0, params)
     assert st0.surface is None
-    known = _model_for(data, cfg, stage_field(data, params), False)
-    integ.model = known
-    st1, _ = begin_stage(0, params, data, cfg, known, integ, Rays(data, cfg.background), None, 0)
+    _, st1 = _first_stage(data, cfg, params)
     assert st1.surface is None
 
 
@@ -250,9 +256,8 @@ def test_l1_albedo_tv_weight_reaches_the_fit_and_lowers_the_albedo_variation(dat
     with a lower L1 total variation of the albedo than the same steps without it, and stay
     finite in [0, 1]."""
     from npr_mi.fit import losses
-    from npr_mi.fit.data import Rays
-    from npr_mi.fit.loop import _model_for, begin_stage, step
-    from npr_mi.fit.params import initial_params, stage_field
+    from npr_mi.fit.loop import step
+    from npr_mi.fit.params import initial_params
 
     rng = np.random.default_rng(7)
     end = {}
@@ -263,10 +268,7 @@ def test_l1_albedo_tv_weight_reaches_the_fit_and_lowers_the_albedo_variation(dat
         if not end:
             noise = rng.uniform(-0.2, 0.2, params["albedo"].shape).astype(np.float32)
         params["albedo"] = np.clip(params["albedo"] + noise, 0.0, 1.0)
-        model = _model_for(data, cfg, stage_field(data, params), False)
-        integ = mi.load_dict({"type": "field_fit", "step_scale": 0.75})
-        integ.model = model
-        st, _ = begin_stage(0, params, data, cfg, model, integ, Rays(data, cfg.background), None, 0)
+        _, st = _first_stage(data, cfg, params)
         tv0 = float(losses.total_variation(st.opt["albedo"], st.tv_pairs, eps=losses.TV_L1_EPS)[0])
         for it in range(cfg.iterations[0]):
             step(st, it)
