@@ -134,19 +134,22 @@ class FieldFitIntegrator(RBIntegrator):
 
     @dr.syntax
     def _support_range(self, o, d, t0, hit, n, delta, off, active):
-        grid, (Z, Y, X) = self.support
+        grid, shape = self.support
         lo = mi.ScalarPoint3f(self.model.bbox_min.tolist())
-        scale = mi.ScalarVector3f((np.array([X, Y, Z], np.float64)
-                                   / (self.model.bbox_max - self.model.bbox_min)).tolist())
+        sc = np.array(shape[::-1], np.float64) / (self.model.bbox_max - self.model.bbox_min)
+        # the support's shape and scale as opaque values: one kernel for every stage's grid
+        scale = mi.Vector3f(*(dr.opaque(mi.Float, float(v)) for v in sc))
+        Z, Y, X = (dr.opaque(mi.UInt32, int(v)) for v in shape)
+        zmax, ymax, xmax = (dr.opaque(mi.Float, float(v - 1)) for v in shape)
         k = mi.Float(0.0)
         first = mi.Float(n)
         last = mi.Float(-1.0)
         act = mi.Bool(active) & hit & (n > 0)
         while act:
             c = (dr.fma(d, sample_distance(t0, k, off, delta), o) - lo) * scale
-            ix = mi.UInt32(dr.clip(dr.floor(c.x), 0, X - 1))
-            iy = mi.UInt32(dr.clip(dr.floor(c.y), 0, Y - 1))
-            iz = mi.UInt32(dr.clip(dr.floor(c.z), 0, Z - 1))
+            ix = mi.UInt32(dr.clip(dr.floor(c.x), 0.0, xmax))
+            iy = mi.UInt32(dr.clip(dr.floor(c.y), 0.0, ymax))
+            iz = mi.UInt32(dr.clip(dr.floor(c.z), 0.0, zmax))
             occ = dr.gather(mi.Bool, grid, (iz * Y + iy) * X + ix, act)
             first = dr.select(occ & (k < first), k, first)
             last = dr.select(occ, k, last)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from npr_mi.data import sphere_cameras
-from npr_mi.data.bbox import (carve_votes, estimate_bbox, fit_bbox, mask_outside_box, pad_bbox,
+from npr_mi.data.bbox import (MaskViews, carve_votes, estimate_bbox, fit_bbox, mask_outside_box, pad_bbox,
                               parse_bbox, select_bbox)
 from npr_mi.data.groundtruth import render_gt
 from npr_mi.fit.hull import hull_density, hull_mask, visual_hull
@@ -124,6 +124,32 @@ def test_carve_votes_tolerance_and_empty_views():
         carve_votes(cams, masks[:3], pts)
     with pytest.raises(ValueError, match="empty"):
         estimate_bbox(cams, np.zeros_like(masks))
+
+
+def test_prepared_mask_views_carve_as_the_masks_and_keep_a_hull_once():
+    """:class:`MaskViews` gives the votes of the raw masks (framed carving on or off); one made
+    with another threshold is refused; a visual hull from it is kept, so the same hull (a 16³
+    grid supersampled twice and a 32³ one share their carving) is not carved again."""
+    cams = sphere_cameras(8, 4.0, np.radians(40), 32, seed=3)
+    masks = _sphere_masks(cams, np.array([0.1, 0.0, -0.1]), 0.5)
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1.0, 1.0, (500, 3))
+    views = MaskViews(cams, masks, 0.5)
+    for kw in ({}, {"radius": 0.05}, {"framed_carving": False}, {"tolerance": 1, "pixel_margin": 0.0}):
+        ref = carve_votes(cams, masks, pts, **kw)
+        assert 0 < ref.sum() < len(pts)
+        np.testing.assert_array_equal(carve_votes(cams, views, pts, **kw), ref)
+    with pytest.raises(ValueError, match="threshold"):
+        carve_votes(cams, views, pts, threshold=0.3)
+    with pytest.raises(ValueError, match="views"):
+        carve_votes(cams[:4], views, pts)
+    h16 = visual_hull(cams, views, [-1] * 3, [1] * 3, 16, 0.5, supersample=2)
+    np.testing.assert_array_equal(h16, visual_hull(cams, masks, [-1] * 3, [1] * 3, 16, 0.5, supersample=2))
+    assert len(views.memo) == 2  # the centre and the footprint carvings of the 32³ lattice
+    h32 = visual_hull(cams, views, [-1] * 3, [1] * 3, 32, 0.5, supersample=1)
+    assert len(views.memo) == 2  # carved once
+    np.testing.assert_array_equal(h32, visual_hull(cams, masks, [-1] * 3, [1] * 3, 32, 0.5, supersample=1))
+    assert 0.05 < h32.mean() < 0.5
 
 
 def test_select_bbox_override_hint_and_report(monkeypatch, capsys):

@@ -181,6 +181,31 @@ def _ball_march(sigma, res, seed, spread):
     d = mi.Vector3f(*[f(d_np[:, i]) for i in range(3)])
     return model, params, integ, (o, d, f(rng.random(256))), rng, f
 
+def test_support_range_compiles_once_for_every_support_shape():
+    """The support's shape and scale enter :meth:`sample_range` as opaque values: supports of
+    two resolutions (the stages of a fit) run the same kernel."""
+    from npr_mi.field.occupancy import sample_support
+
+    res = 16
+    model, params, integ, (o, d, jit), _, _ = _ball_march(_sphere_sigma(res, 30.0), res, 6, 0.8)
+    hashes, ranges = [], []
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        for n in (16, 24):
+            c = (np.arange(n) + 0.5) / n * 2.0 - 1.0
+            zz, yy, xx = np.meshgrid(c, c, c, indexing="ij")
+            integ.set_support(sample_support(xx ** 2 + yy ** 2 + zz ** 2 < 0.5 ** 2))
+            dr.kernel_history()  # reading clears it
+            kr = integ.sample_range(o, d, jit)
+            dr.eval(kr)
+            hashes.append({k["hash"] for k in dr.kernel_history((dr.KernelType.JIT,))})
+            ranges.append(np.array(kr[1]) - np.array(kr[0]))
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert hashes[0] and hashes[1] == hashes[0]
+    assert np.mean(ranges[0] > 0) > 0.2 and np.mean(ranges[1] > 0) > 0.2  # both supports met
+
+
 def test_support_clipped_march_equals_full_chord():
     """Marching only the samples inside the support gives the full chord's values bit for bit
     and the same gradient on every texel that may hold density."""

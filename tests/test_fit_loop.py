@@ -298,3 +298,38 @@ def test_l1_albedo_tv_is_not_used_where_density_is_fitted(data, monkeypatch):
     assert calls == []
     fit_field(data, _tiny(resolutions=(16,), iterations=(4,), tv_every=1, refine_iterations=3, weights=w))
     assert len(calls) == 3
+
+
+def test_fitted_grids_are_zero_where_no_lookup_can_read_them_and_render_the_same(data):
+    """The fit's field keeps albedo (and roughness) and normals only on the texels a lookup at a point
+    holding density can read (:func:`~npr_mi.fit.params.readable_texels`): zero elsewhere, and
+    its AOVs equal those of the same grids kept whole, bit for bit."""
+    from npr_mi.field.grid import Field
+    from npr_mi.field.march import render_aovs
+    from npr_mi.fit.params import readable_texels
+
+    res = fit_field(data, _tiny(resolutions=(8, 16), iterations=(6, 6), refine_iterations=3), seed=1)
+    f, p = res.field, res.params
+    reach = readable_texels(f.sigma)
+    assert 0.05 < reach.mean() < 0.9  # the box holds texels out of reach
+    whole_albedo = p["albedo"]
+    assert np.abs(whole_albedo[~reach]).max() > 0.1  # ... and the fit left values there
+    assert f.roughness is None  # a diffuse dataset
+    assert np.all(f.albedo[~reach] == 0) and np.all(f.normal[~reach] == 0)
+    np.testing.assert_array_equal(f.albedo[reach], whole_albedo[reach])
+    whole = Field(f.bbox_min, f.bbox_max, f.sigma, albedo=whole_albedo, normal=p["normal"],
+                  occupancy=f.occupancy, meta=f.meta)
+    for cam in data.cameras[:3]:
+        a = render_aovs(f, cam, aovs=("albedo", "normal", "opacity"))
+        b = render_aovs(whole, cam, aovs=("albedo", "normal", "opacity"))
+        assert a["opacity"].max() > 0.5
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    # shaded with the refinement's normal grid: the same pixels
+    from npr_mi.field.shading_model import ShadingModel, render_rgb, shades_with_normal_grid
+
+    assert shades_with_normal_grid(f) and shades_with_normal_grid(whole)
+    rgb_a, _ = render_rgb(ShadingModel.from_field(f), data.cameras[0])
+    rgb_b, _ = render_rgb(ShadingModel.from_field(whole), data.cameras[0])
+    assert rgb_a.max() > 0.1
+    np.testing.assert_array_equal(rgb_a, rgb_b)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from npr_mi.fit import losses
+from npr_mi.jit import local_scatter_reductions, upload
 
 RNG = np.random.default_rng(0)
 
@@ -103,6 +104,32 @@ def test_total_variation_over_pairs_touching_a_mask_equals_the_whole_grid():
     assert float(losses.total_variation(t, losses.tv_pairs(mask))[0]) < float(losses.total_variation(t)[0])
     with pytest.raises(ValueError, match="pairs"):
         losses.total_variation(mi.TensorXf(np.zeros((4, 4, 4, 1), np.float32)), losses.tv_pairs(mask))
+
+
+def test_total_variation_over_pairs_compiles_once_for_every_grid_size():
+    """The pair-restricted TV (value and gradient) of grids of two sizes runs the same kernels:
+    the axis strides and the mean's scale enter as opaque values, so a new fit stage compiles
+    no TV kernel."""
+    rng = np.random.default_rng(5)
+    hashes = []
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        for res in (6, 9):
+            mask = rng.random((res, res, res)) < 0.3
+            t = upload(rng.normal(size=(res, res, res, 3)), mi.TensorXf)  # aligned, as the fit's
+            pairs = losses.tv_pairs(mask)
+            dr.enable_grad(t)
+            dr.eval(t, *[a[0] for a in pairs["axes"]])
+            dr.kernel_history()  # reading clears it
+            with local_scatter_reductions():  # as the fit's steps
+                v = losses.total_variation(t, pairs, eps=losses.TV_L1_EPS)
+                dr.backward(v)
+                dr.eval(dr.grad(t))
+            assert float(v[0]) > 0.0
+            hashes.append({k["hash"] for k in dr.kernel_history((dr.KernelType.JIT,))})
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert hashes[0] and hashes[1] == hashes[0]
 
 
 def test_total_variation_value_and_gradient():

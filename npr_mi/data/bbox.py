@@ -70,8 +70,9 @@ class _View:
         self.R, self.t = w2c[:3, :3], w2c[:3, 3]
         self.f = cam.focal
 
-    def votes(self, pts: np.ndarray, rad: float, pixel_margin: float = 1.0):
-        """``(seen, carved)`` booleans for points ``pts`` (N, 3) with footprints of radius ``rad``."""
+    def votes(self, pts: np.ndarray, rad: float, pixel_margin: float = 1.0, framed_carving: bool = True):
+        """``(seen, carved)`` booleans for points ``pts`` (N, 3) with footprints of radius ``rad``;
+        ``framed_carving`` False: a framing view does not carve what it does not see."""
         pc = pts @ self.R.T + self.t
         z = -pc[:, 2]
         near = max(rad, 1e-9 * (1.0 + float(np.abs(self.t).max())))
@@ -92,12 +93,42 @@ class _View:
         s = self.sat
         hit = (s[yb, xb] - s[ya, xb] - s[yb, xa] + s[ya, xa]) > 0
         carved = inside & ~hit
-        if self.framed:  # the whole object lies in this view's frustum
+        if self.framed and framed_carving:  # the whole object lies in this view's frustum
             carved |= front & ~inside
             seen = front
         else:
             seen = inside
         return seen, carved
+
+
+class MaskViews:
+    """The masks of posed views prepared once for many :func:`carve_votes` calls.
+
+    Each view's binary mask (alpha above ``threshold``) becomes a summed-area table when this is
+    made, not at every call: the box search carves the same views some thirty times, a visual
+    hull twice, and a fit's stages carve them again.  Pass it as ``masks`` (with the same
+    ``threshold``).  ``memo`` holds results derived from these masks alone, for callers
+    that ask for them again (:func:`npr_mi.fit.hull.visual_hull`).
+
+    Parameters
+    ----------
+    cameras : list of Camera
+    masks : (N, H, W) array, or (N, H, W, 4) RGBA images (their alpha is used)
+    threshold : float
+        Alpha above which a pixel belongs to the mask, in [0, 1).
+    """
+
+    def __init__(self, cameras, masks, threshold: float = 0.5):
+        if not 0.0 <= threshold < 1.0:
+            raise ValueError(f"threshold: must lie in [0, 1), got {threshold}")
+        m = _as_masks(cameras, masks)
+        self.threshold = float(threshold)
+        self.shape = m.shape
+        self.views = [_View(c, mi, self.threshold) for c, mi in zip(cameras, m)]
+        self.memo = {}
+
+    def __len__(self):
+        return len(self.views)
 
 
 def carve_votes(cameras, masks, points, radius: float = 0.0, threshold: float = 0.5,
@@ -107,8 +138,9 @@ def carve_votes(cameras, masks, points, radius: float = 0.0, threshold: float = 
     Parameters
     ----------
     cameras : list of Camera
-    masks : (N, H, W) array
-        Alpha per view in [0, 1].
+    masks : (N, H, W) array, or MaskViews
+        Alpha per view in [0, 1], or the same prepared once (:class:`MaskViews`, made with
+        this ``threshold``).
     points : (P, 3) array
         World points (e.g. voxel centres).
     radius : float
@@ -134,7 +166,6 @@ def carve_votes(cameras, masks, points, radius: float = 0.0, threshold: float = 
     (P,) bool
         Kept: seen by at least one view and carved by at most ``tolerance`` views.
     """
-    masks = _as_masks(cameras, masks)
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     if not np.all(np.isfinite(pts)):
         raise ValueError("points: contain NaN or infinite values")
@@ -146,18 +177,23 @@ def carve_votes(cameras, masks, points, radius: float = 0.0, threshold: float = 
         raise ValueError(f"tolerance: expected an integer >= 0, got {tolerance}")
     if not (pixel_margin >= 0 and np.isfinite(pixel_margin)):
         raise ValueError(f"pixel_margin: must be finite and >= 0, got {pixel_margin}")
+    if isinstance(masks, MaskViews):
+        if len(masks) != len(cameras):
+            raise ValueError(f"masks: prepared for {len(masks)} views, got {len(cameras)} cameras")
+        if masks.threshold != float(threshold):
+            raise ValueError(f"masks: prepared with threshold {masks.threshold}, got {threshold}")
+        views = masks.views
+    else:
+        views = MaskViews(cameras, masks, threshold).views
     alive = np.arange(len(pts))
     n_carved = np.zeros(len(pts), np.int32)
     n_seen = np.zeros(len(pts), np.int32)
-    for cam, m in zip(cameras, masks):
+    for v in views:
         if len(alive) == 0:
             break
-        v = _View(cam, m, threshold)
         if not v.sat[-1, -1]:  # an empty mask (e.g. a sheet seen exactly edge-on) has no say
             continue
-        if not framed_carving:
-            v.framed = False
-        seen, carved = v.votes(pts[alive], float(radius), float(pixel_margin))
+        seen, carved = v.votes(pts[alive], float(radius), float(pixel_margin), bool(framed_carving))
         n_seen[alive] += seen
         n_carved[alive] += carved
         alive = alive[n_carved[alive] <= tolerance]
@@ -291,6 +327,7 @@ def estimate_bbox(cameras, masks, margin: float = MARGIN, min_thickness_voxels: 
         raise ValueError("masks: every mask is empty (no alpha above "
                          f"{threshold}), the object's box cannot be found")
     lo, hi = camera_bound(cameras)
+    masks = MaskViews(cameras, masks, threshold)  # some thirty carvings of the same views
     found = None
     for _ in range(3):  # grow the first bound while the hull touches it
         found = _kept_bounds(cameras, masks, lo, hi, coarse_resolution, threshold, tolerance)

@@ -47,6 +47,16 @@ class FitData:
     bbox_max: np.ndarray
     diffuse_only: bool = False
 
+    def mask_views(self, threshold: float = 0.5):
+        """The alpha masks prepared for carving (:class:`npr_mi.data.bbox.MaskViews`), made once
+        per ``threshold``: the fit's start and its carve share them and their hulls."""
+        from ..data.bbox import MaskViews
+
+        cache = self.__dict__.setdefault("_mask_views", {})
+        if threshold not in cache:
+            cache[threshold] = MaskViews(self.cameras, self.images[..., 3], threshold)
+        return cache[threshold]
+
     def __post_init__(self):
         self.images = np.asarray(self.images, np.float32)
         if self.images.ndim != 4 or self.images.shape[-1] != 4:
@@ -111,7 +121,7 @@ def fit_data(dataset, split: str = "train", hide_lights: bool = False, bbox=None
             raise FileNotFoundError(f"dataset: {p} does not exist")
         from ..data import load_dataset
 
-        dataset = load_dataset(p, split)
+        dataset = load_dataset(p, split, gt=False)  # a fit reads no ground truth
     get = (lambda k, d=None: dataset.get(k, d)) if isinstance(dataset, dict) else \
         (lambda k, d=None: getattr(dataset, k, d))
     meta = get("meta", {}) or {}

@@ -43,8 +43,10 @@ def visual_hull(cameras, masks, bbox_min, bbox_max, res: int, threshold: float =
     Parameters
     ----------
     cameras : list of npr_mi.data.Camera
-    masks : (N, H, W) array
-        Alpha (coverage) per view in [0, 1].
+    masks : (N, H, W) array, or MaskViews
+        Alpha (coverage) per view in [0, 1], or the same prepared once
+        (:class:`npr_mi.data.bbox.MaskViews` with this ``threshold``; it then also keeps the
+        carvings, so that a second hull at the same lattice costs nothing).
     bbox_min, bbox_max : (3,) array
         Box of the grid.
     res : int
@@ -61,29 +63,42 @@ def visual_hull(cameras, masks, bbox_min, bbox_max, res: int, threshold: float =
     -------
     (res, res, res) float32 array in [0, 1], indexed [z, y, x].
     """
-    from npr_mi.data.bbox import carve_votes
+    from npr_mi.data.bbox import MaskViews, carve_votes
 
-    masks = np.asarray(masks, np.float32)
-    if masks.ndim != 3 or len(masks) != len(cameras):
-        raise ValueError(f"masks: expected ({len(cameras)}, H, W), got shape {masks.shape}")
     if res < 1 or supersample < 1:
         raise ValueError(f"res/supersample: must be >= 1, got {res}/{supersample}")
     if not 0.0 <= threshold < 1.0:
         raise ValueError(f"threshold: must lie in [0, 1), got {threshold}")
-    for cam, m in zip(cameras, masks):
-        if m.shape != (cam.height, cam.width):
-            raise ValueError(f"masks: view of shape {m.shape} does not match camera "
-                             f"{cam.width}x{cam.height}")
+    if not isinstance(masks, MaskViews):
+        masks = np.asarray(masks, np.float32)
+        if masks.ndim != 3 or len(masks) != len(cameras):
+            raise ValueError(f"masks: expected ({len(cameras)}, H, W), got shape {masks.shape}")
+        for cam, m in zip(cameras, masks):
+            if m.shape != (cam.height, cam.width):
+                raise ValueError(f"masks: view of shape {m.shape} does not match camera "
+                                 f"{cam.width}x{cam.height}")
+        masks = MaskViews(cameras, masks, threshold)  # both carvings below share it
     if tolerance is None:
         tolerance = default_tolerance(len(cameras))
     fine = res * supersample
     cell = (np.asarray(bbox_max, np.float64) - np.asarray(bbox_min, np.float64)) / fine
-    pts = _centers(bbox_min, bbox_max, fine).reshape(-1, 3)
+    box = tuple(np.asarray(bbox_min, np.float64).tolist()) + tuple(np.asarray(bbox_max, np.float64).tolist())
+    pts = None
 
+    def carve(radius):
+        # the same carving at the same lattice (a 32³ hull supersampled twice and a 64³ one)
+        # is done once per MaskViews
+        nonlocal pts
+        key = ("visual_hull", box, fine, float(radius), int(tolerance))
+        if key not in masks.memo:
+            if pts is None:
+                pts = _centers(bbox_min, bbox_max, fine).reshape(-1, 3)
+            masks.memo[key] = carve_votes(cameras, masks, pts, radius=radius, threshold=threshold,
+                                          tolerance=tolerance, pixel_margin=0.0)
+        return masks.memo[key]
 
     def fraction(radius):
-        keep = carve_votes(cameras, masks, pts, radius=radius, threshold=threshold,
-                           tolerance=tolerance, pixel_margin=0.0)
+        keep = carve(radius)
         occ = keep.reshape(fine, fine, fine).astype(np.float32)
         if supersample > 1:
             s = supersample

@@ -504,7 +504,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
     integ.model = model
     hull = None
     if cfg.hull_carve:
-        hull = visual_hull(data.cameras, data.images[..., 3], data.bbox_min, data.bbox_max,
+        hull = visual_hull(data.cameras, data.mask_views(cfg.hull_threshold), data.bbox_min, data.bbox_max,
                            max(64, cfg.resolutions[0]), cfg.hull_threshold, supersample=1)
 
     kinds = stage_kinds(cfg)

@@ -230,12 +230,15 @@ def total_variation(t: mi.TensorXf, pairs: dict | None = None, eps: float | None
         C = int(t.shape[3])
         total = mi.Float(0.0)
         for idx, stride, count in pairs["axes"]:
+            # the stride and the mean's scale depend on the grid's shape: opaque, so that every
+            # stage's grids share the same kernels
+            step_ = dr.opaque(mi.UInt32, stride)
             part = mi.Float(0.0)
             for c in range(C):
                 a = dr.gather(mi.Float, t.array, idx * C + c)
-                b = dr.gather(mi.Float, t.array, (idx + stride) * C + c)
+                b = dr.gather(mi.Float, t.array, (idx + step_) * C + c)
                 part = part + dr.sum(pen(b - a))
-            total = total + part * (1.0 / (count * C))
+            total = total + part * dr.opaque(mi.Float, 1.0 / (count * C))
         return total
     total = None
     for ax in range(3):
