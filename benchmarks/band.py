@@ -3,8 +3,8 @@
 For every scene a dataset folder ``DATA_DIR/<scene>`` (48 views 256², 16 test views, made by
 ``npr-mi dataset``) is fitted twice in this process with one preset, known lights:
 
-* ``dense`` — the preset as it is (the last grid stage at 128³);
-* ``band``  — the same with ``band_factor`` 2: a stage that refines σ on a 256³
+* ``dense`` — the preset with ``band_factor`` 0 (the last grid stage at 128³, as ``--preset dense``);
+* ``band``  — the same with ``band_factor`` 2 (as the default): a stage that refines σ on a 256³
   lattice stored only in the bricks around the surface, whose normals the refinement shades with.
 
 Both are evaluated on the test views (test PSNR, albedo PSNR with per-channel median scaling,
@@ -42,7 +42,7 @@ from npr_mi.utils import atomic_path  # noqa: E402
 RESULTS = ROOT / "benchmarks" / "results"
 KEYS = ("psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "mask_iou", "depth_rel_err",
         "render_ms_per_frame")
-MODES = {"dense": {}, "band": {"band_factor": 2}}
+MODES = {"dense": {"band_factor": 0}, "band": {"band_factor": 2}}
 
 
 def _rss_mb() -> float:

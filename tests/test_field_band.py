@@ -65,6 +65,23 @@ def test_to_dense_round_trip_and_an_empty_band_is_the_dense_field(grids):
     assert np.array_equal(a, np.array(Field(LO, HI, coarse).eval_sigma(p)))
 
 
+def test_bands_of_one_layout_share_their_texel_maps_and_no_one_writes_them(grids):
+    """A second Band with the same index (the fit rebuilds one per use) reuses the first one's
+    texel maps, which are read-only; another layout gets its own, and round-trips the same."""
+    fine, keep, _ = grids
+    a = Band.from_dense(keep, {"sigma": fine})
+    b = Band(a.index.copy(), a.shape, dict(a.grids), a.brick)
+    assert b.owner() is a.owner() and b.lattice_index() is a.lattice_index()
+    with pytest.raises(ValueError):
+        b.owner()[0] = 5
+    other = keep.copy()
+    other.flat[np.flatnonzero(keep)[0]] = False
+    c = Band.from_dense(other, {"sigma": fine})
+    assert c.owner() is not a.owner() and not np.array_equal(c.lattice_index(), a.lattice_index())
+    back = c.to_dense("sigma", np.full_like(fine, -1.0))
+    assert np.array_equal(back[back >= 0], fine[back >= 0])
+
+
 def test_copies_share_one_gradient_equal_to_the_dense_lattices(grids):
     """The gradient of a loss through the atlas, summed onto each texel's owner, is the gradient
     with respect to the dense fine lattice at that point; fixed texels get none."""

@@ -33,11 +33,15 @@ border.  The gradient of a band grid comes from the same eight texels as its val
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field as dc_field
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+
+#: Texel maps of the last few band layouts (:meth:`Band._texel_maps`), by shape, brick and index.
+_MAPS: dict = {}
 
 #: Lattice cells per brick side (a brick is ``BRICK³`` cells; its tile ``(BRICK + 1)³`` texels).
 BRICK = 8
@@ -139,6 +143,11 @@ class Band:
         and whether it belongs to a brick of the band."""
         if self._maps is not None:
             return self._maps
+        key = (self.shape, self.brick, hashlib.blake2b(self.index.tobytes(), digest_size=16).digest())
+        hit = _MAPS.get(key)
+        if hit is not None:  # another Band of the same layout (the fit makes one per use)
+            self._maps = hit
+            return hit
         e, B = self.brick + 1, self.brick
         Z, Y, X = self.shape
         A = self.atlas_shape(1)[:3]
@@ -165,8 +174,13 @@ class Band:
             o_idx = [ot[a] * e + (p[a] - ob[a] * B) for a in range(3)]
             own = (o_idx[0] * A[1] + o_idx[1]) * A[2] + o_idx[2]
             owner.ravel()[flat] = np.where(oslot >= 0, own, -1)
-        self._maps = (lattice.ravel(), owner.ravel(), valid.ravel())
-        return self._maps
+        maps = tuple(a.ravel() for a in (lattice, owner, valid))
+        for a in maps:
+            a.setflags(write=False)  # shared by every Band of this layout
+        if len(_MAPS) >= 4:
+            _MAPS.pop(next(iter(_MAPS)))
+        self._maps = _MAPS[key] = maps
+        return maps
 
     def texel_coords(self) -> tuple[np.ndarray, np.ndarray]:
         """Texture coordinates (x, y, z) in [0, 1]³ of every atlas texel's lattice point, flat

@@ -17,7 +17,7 @@ import json
 from dataclasses import dataclass, field as dc_field
 
 #: Preset names, in the column order of :data:`PRESET_TABLE`.
-PRESETS = ("fast", "default", "quality", "baseline", "baseline-fast", "fine")
+PRESETS = ("fast", "default", "quality", "baseline", "baseline-fast", "fine", "dense")
 
 
 @dataclass
@@ -132,7 +132,7 @@ class FitConfig:
     samples shaded with the field's normal grid (the smoothed occupancy's, see ``normal_grid_blur``)
     instead of σ's finite differences, and albedo and roughness fitted again to the photometric
     loss, so that they agree with the normals every renderer uses.  0: no refinement."""
-    band_factor: int = 0
+    band_factor: int = 2
     """After the last grid stage, a stage of ``band_iterations`` steps that refines σ (and, with
     ``band_albedo``, the albedo) on
     a lattice this many times finer, stored only in the bricks around the surface (the sparse
@@ -355,7 +355,7 @@ PRESET_TABLE = {
     "normal_grid_blur":     (0.75,          0.75,              0.75, 0.75, 0.75),
     "normal_sigma_sat":     (20.0,          20.0,              20.0, 20.0, 20.0),
     "refine_iterations":    (0,             60,                150, 60, 0),
-    "band_factor":          (0,             0,                 0, 0, 0),
+    "band_factor":          (0,             2,                 2, 0, 0),
     "band_iterations":      (100,           100,               100, 100, 100),
     "band_albedo":          (False,         False,             False, False, False),
     "lr_band":              (0.125,         0.125,             0.125, 0.125, 0.125),
@@ -388,20 +388,24 @@ PRESET_TABLE = {
     "weights.albedo_shading": (10.0,        10.0,              10.0, 0.0, 0.0),
 }
 
-#: The last column, ``fine``: the default preset with the sparse surface band (``band_factor`` 2).
-_FINE = {"band_factor": 2}
-PRESET_TABLE = {k: v + (_FINE.get(k, v[1]),) for k, v in PRESET_TABLE.items()}
+#: The last two columns: ``fine``, the name of the default with the sparse surface band from before
+#: the band was part of the default (the same config), and ``dense``, the default without the band.
+_DENSE = {"band_factor": 0}
+PRESET_TABLE = {k: v + (v[1], _DENSE.get(k, v[1])) for k, v in PRESET_TABLE.items()}
 
 _PURPOSE = {
     "fast": "previews and tests of the pipeline: two stages up to 64³, fewer rays per step, "
             "no shading-refinement stage",
-    "default": "the preset the accuracy targets are stated for",
+    "default": "the preset the accuracy targets are stated for: 32³, 64³ and 128³ grids, then the "
+               "sparse band (a 256³ lattice around the surface) and the shading refinement",
     "quality": "as default with more iterations and rays per step and a longer refinement",
     "baseline": "the default schedule before the marches were clipped to the occupied cells and "
                 "the stages shortened, kept as the reference of benchmarks/fit_speed.py",
     "baseline-fast": "the fast schedule of that time, the reference of the fast preset",
-    "fine": "as default, then a stage on a 256³ lattice stored only around the surface (the sparse "
-            "band): small parts, thin gaps and interior contours, about twice the fit time",
+    "fine": "the same as default, whose last stages refine σ on a 256³ lattice stored only around "
+            "the surface (the sparse band); the name is kept for scripts that ask for the band by it",
+    "dense": "as default without the sparse band: 128³ grids only, about 0.65× the fit time and half "
+             "the memory, test PSNR up to 0.5 dB and normals up to 0.6° worse on the shipped scenes",
 }
 
 

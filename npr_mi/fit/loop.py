@@ -23,8 +23,9 @@ Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
    same two compiled kernels;
 4. a checkpoint (atomic) of the stage result.
 
-After the grid stages, an optional band stage (``band_factor``, ``band_iterations``) refines σ
-(and with ``band_albedo`` the albedo) on a lattice ``band_factor`` times finer, stored only in
+After the grid stages, the band stage (``band_factor`` > 0, as in the default preset;
+``band_iterations`` steps) refines σ (and with ``band_albedo`` the albedo) on a lattice
+``band_factor`` times finer, stored only in
 the bricks around the occupied shell (:mod:`npr_mi.field.band`; the dense σ stays fixed and
 answers elsewhere, the dense albedo goes on being fitted unless the band holds one): the
 band's σ is a residual on the dense σ that starts at 0 (so the stage starts from exactly the
