@@ -427,7 +427,10 @@ def test_resume_equals_uninterrupted(sphere_data, tmp_path):
 def test_frozen_parameters_are_not_optimised(sphere_data):
     cfg = _tiny(iterations=(3, 0), frozen=("albedo",))
     res = fit_field(sphere_data, cfg, seed=0)
-    assert np.all(res.params["albedo"] == 0.5) and np.all(res.field.albedo == 0.5)
+    from npr_mi.fit.params import readable_texels
+
+    reach = readable_texels(res.field.sigma)  # the field keeps the albedo a lookup can read
+    assert reach.any() and np.all(res.params["albedo"] == 0.5) and np.all(res.field.albedo[reach] == 0.5)
     assert np.abs(res.params["sigma"] - fit_field(sphere_data, _tiny(iterations=(0, 0))).params["sigma"]).max() > 0
 
 

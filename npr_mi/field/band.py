@@ -40,6 +40,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..jit import upload
+
 #: Texel maps of the last few band layouts (:meth:`Band._texel_maps`), by shape, brick and index.
 _MAPS: dict = {}
 
@@ -295,7 +297,7 @@ class Band:
             idx = np.flatnonzero(first).astype(np.uint32)
             n = list(self.shape)
             n[ax] -= 1
-            out["axes"].append((mi.UInt32(idx), strides[ax], int(np.prod(n))))
+            out["axes"].append((upload(idx, mi.UInt32, np.uint32), strides[ax], int(np.prod(n))))
         return out
 
     # --- Dr.Jit --------------------------------------------------------------

@@ -205,7 +205,8 @@ def tv_pairs(mask: np.ndarray) -> dict:
         first = np.zeros(m.shape, bool)
         first[tuple(lo)] = touch
         idx = np.flatnonzero(first).astype(np.uint32)
-        out["axes"].append((mi.UInt32(idx), strides[ax], int(touch.size)))
+        # uploaded aligned, as every array the kernels read: one kernel whatever numpy's allocation
+        out["axes"].append((upload(idx, mi.UInt32, np.uint32), strides[ax], int(touch.size)))
     return out
 
 
