@@ -10,6 +10,7 @@ import contextlib
 import math
 import os
 import sys
+import textwrap
 
 
 class CLIError(Exception):
@@ -107,7 +108,7 @@ def _fit_config(preset_name, iterations, config_path=None):
     return cfg
 
 
-from .fit.config import PRESETS as FIT_PRESETS  # noqa: E402
+from .fit.config import PRESET_DESCRIPTIONS, PRESETS as FIT_PRESETS  # noqa: E402
 
 # ---------------------------------------------------------------- verbs ---
 # Each verb: a `_add_<verb>(sub)` that declares its arguments and a
@@ -230,7 +231,11 @@ def _cmd_demo(args):
 
 @verb
 def _add_fit(sub):
-    sp = sub.add_parser("fit", help="fit a field to a dataset by inverse volume rendering")
+    sp = sub.add_parser("fit", help="fit a field to a dataset by inverse volume rendering",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog="presets:\n" + "\n".join(
+                            textwrap.fill(f"{n}: {d}", 96, initial_indent="  ", subsequent_indent="    ")
+                            for n, d in PRESET_DESCRIPTIONS.items()))
     sp.add_argument("dataset", metavar="DATASET", nargs="?", help="dataset folder (NeRF layout)")
     sp.add_argument("out", metavar="OUT.npz", nargs="?", help="fitted field file (written atomically)")
     sp.add_argument("--preset", default="default", choices=FIT_PRESETS,
@@ -329,7 +334,13 @@ def stage_line(s: dict) -> str:
         else "n/a (no iterations)"
     its = f"{s['iterations']} it" if s.get("planned", s["iterations"]) == s["iterations"] else \
         f"{s['iterations']} of {s['planned']} it (loss flat)"
-    return f"stage {s['stage']} {s['resolution']}^3: {its}, {s['seconds']:.1f} s, train PSNR {psnr}"
+    return f"stage {s['stage']} {stage_name(s)}: {its}, {s['seconds']:.1f} s, train PSNR {psnr}"
+
+
+def stage_name(s: dict) -> str:
+    """``64^3`` for a grid stage, ``128^3 band`` / ``128^3 refine`` for the stages after the grids."""
+    kind = s.get("kind", "grid")
+    return f"{s['resolution']}^3" + ("" if kind == "grid" else f" {kind}")
 
 
 @verb

@@ -277,11 +277,13 @@ def _fmt(v):
 
 
 def _settings_lines(report: dict) -> list[str]:
+    from .cli import stage_name
+
     lines = []
     for k in ("split", "views", "resolution"):
         if k in report:
             v = report[k]
             lines.append(f"{k}: {'x'.join(map(str, v)) if isinstance(v, (list, tuple)) else v}")
     for s in report.get("fit_stats") or []:
-        lines.append(f"fit {s['resolution']}^3: {s['iterations']} it, {s['seconds']:.0f} s")
+        lines.append(f"fit {stage_name(s)}: {s['iterations']} it, {s['seconds']:.0f} s")
     return lines or ["settings: see eval.json"]

@@ -119,3 +119,19 @@ def test_fit_stage_line_says_when_a_stage_stopped_early():
     assert stage_line(full) == "stage 1 64^3: 250 it, 12.3 s, train PSNR 30.13 dB"
     assert stage_line({**full, "iterations": 163}) == "stage 1 64^3: 163 of 250 it (loss flat), 12.3 s, train PSNR 30.13 dB"
     assert stage_line({**full, "psnr": float("nan")}).endswith("train PSNR n/a (no iterations)")
+    # the stages after the grids say what they are
+    assert stage_line({**full, "resolution": 128, "kind": "band"}).startswith("stage 1 128^3 band: 250 it")
+    assert stage_line({**full, "kind": "refine"}).startswith("stage 1 64^3 refine: ")
+
+
+def test_fit_help_lists_every_preset_with_what_it_changes(capsys):
+    from npr_mi.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["fit", "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for name in PRESETS:
+        assert f"\n  {name}: " in out
+    assert "dense: as default without the sparse band" in " ".join(out.split())
+    assert "differs from default in band_factor=0" in " ".join(out.split())
