@@ -520,6 +520,7 @@ def run_pass(args, attribute: bool):
     full_cfg = cfg
     if not args.full:
         cfg = cfg.replace(iterations=tuple(min(i, args.steps) for i in cfg.iterations),
+                          band_iterations=min(cfg.band_iterations, args.steps),
                           refine_iterations=min(cfg.refine_iterations, args.steps))
     data = fit_data(args.dataset, "train")
     prof = Profiler(dr, sync=attribute)
@@ -570,7 +571,9 @@ def main(argv=None):
     plain = None if args.skip_plain else run_pass(args, attribute=False)
     attr = run_pass(args, attribute=True)
     cfg, full_cfg = attr["cfg"], attr["full_cfg"]
-    full_iters = list(full_cfg.iterations) + ([full_cfg.refine_iterations] if full_cfg.refine_iterations else [])
+    # one count per stage, in the fit's order: grids, the band (band_factor > 0), the refinement
+    full_iters = (list(full_cfg.iterations) + ([full_cfg.band_iterations] if full_cfg.band_factor > 0 else [])
+                  + ([full_cfg.refine_iterations] if full_cfg.refine_iterations else []))
 
     stages_out = []
     for si, sa in enumerate(attr["record"]["stages"]):
