@@ -124,7 +124,7 @@ class MaskViews:
         m = _as_masks(cameras, masks)
         self.threshold = float(threshold)
         self.shape = m.shape
-        self.views = [_View(c, mi, self.threshold) for c, mi in zip(cameras, m)]
+        self.views = [_View(c, a, self.threshold) for c, a in zip(cameras, m)]
         self.memo = {}
 
     def __len__(self):
