@@ -123,7 +123,6 @@ class MaskViews:
             raise ValueError(f"threshold: must lie in [0, 1), got {threshold}")
         m = _as_masks(cameras, masks)
         self.threshold = float(threshold)
-        self.shape = m.shape
         self.views = [_View(c, a, self.threshold) for c, a in zip(cameras, m)]
         self.memo = {}
 

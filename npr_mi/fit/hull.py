@@ -70,31 +70,20 @@ def visual_hull(cameras, masks, bbox_min, bbox_max, res: int, threshold: float =
     if not 0.0 <= threshold < 1.0:
         raise ValueError(f"threshold: must lie in [0, 1), got {threshold}")
     if not isinstance(masks, MaskViews):
-        masks = np.asarray(masks, np.float32)
-        if masks.ndim != 3 or len(masks) != len(cameras):
-            raise ValueError(f"masks: expected ({len(cameras)}, H, W), got shape {masks.shape}")
-        for cam, m in zip(cameras, masks):
-            if m.shape != (cam.height, cam.width):
-                raise ValueError(f"masks: view of shape {m.shape} does not match camera "
-                                 f"{cam.width}x{cam.height}")
-        masks = MaskViews(cameras, masks, threshold)  # both carvings below share it
+        masks = MaskViews(cameras, masks, threshold)  # validates them; both carvings below share it
     if tolerance is None:
         tolerance = default_tolerance(len(cameras))
     fine = res * supersample
     cell = (np.asarray(bbox_max, np.float64) - np.asarray(bbox_min, np.float64)) / fine
     box = tuple(np.asarray(bbox_min, np.float64).tolist()) + tuple(np.asarray(bbox_max, np.float64).tolist())
-    pts = None
 
     def carve(radius):
-        # the same carving at the same lattice (a 32³ hull supersampled twice and a 64³ one)
-        # is done once per MaskViews
-        nonlocal pts
+        # kept by the MaskViews: a 32³ hull supersampled twice and a 64³ one carve one lattice
         key = ("visual_hull", box, fine, float(radius), int(tolerance))
         if key not in masks.memo:
-            if pts is None:
-                pts = _centers(bbox_min, bbox_max, fine).reshape(-1, 3)
-            masks.memo[key] = carve_votes(cameras, masks, pts, radius=radius, threshold=threshold,
-                                          tolerance=tolerance, pixel_margin=0.0)
+            masks.memo[key] = carve_votes(cameras, masks, _centers(bbox_min, bbox_max, fine).reshape(-1, 3),
+                                          radius=radius, threshold=threshold, tolerance=tolerance,
+                                          pixel_margin=0.0)
         return masks.memo[key]
 
     def fraction(radius):

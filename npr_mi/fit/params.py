@@ -250,12 +250,14 @@ def readable_texels(sigma: np.ndarray, band=None, margin: int = 1) -> np.ndarray
     axis.  ``margin`` more texels are kept on top.  Elsewhere the albedo, roughness and normal
     grids never reach a render, an AOV or an export.
     """
-    from scipy import ndimage
+    from ..field.occupancy import sample_support
 
-    held = np.asarray(sigma) > 0
+    reach = np.asarray(sigma) > 0
     if band is not None:
-        held = held | band.cell_mask(held.shape)
-    return ndimage.binary_dilation(held, structure=np.ones((3, 3, 3), bool), iterations=1 + int(margin))
+        reach = reach | band.cell_mask(reach.shape)
+    for _ in range(1 + int(margin)):  # the cells a lookup reading these texels can lie in, and so on
+        reach = sample_support(reach)
+    return reach
 
 
 def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: list,
