@@ -42,7 +42,7 @@ from npr_mi.fit import fit_data, fit_field  # noqa: E402
 from npr_mi.fit.config import preset as make_preset  # noqa: E402
 from npr_mi.fit.data import Rays  # noqa: E402
 from npr_mi.fit.loop import _model_for  # noqa: E402
-from npr_mi.fit.params import initial_params, stage_field, upload, upsample  # noqa: E402
+from npr_mi.fit.params import initial_params, stage_field, stage_shape, upload, upsample  # noqa: E402
 from npr_mi.jit import aligned  # noqa: E402
 from npr_mi.utils import atomic_path  # noqa: E402
 
@@ -101,7 +101,7 @@ def _step_timing(data, cfg, reps: int = 10) -> dict:
         if "light_grid_res" in v:
             c = c.replace(light_grid_res=v["light_grid_res"])
         spec = v.get("specular", False)
-        params = upsample(initial_params(d, c, spec, unknown_lights=not d.lights), R)
+        params = upsample(initial_params(d, c, spec, unknown_lights=not d.lights), stage_shape(d, R))
         if v.get("refine"):
             params["normal"] = smoothed_normals(params["sigma"][..., 0],
                                                 normal_blur_voxels(c.normal_grid_blur, R), c.normal_sigma_sat)

@@ -338,9 +338,12 @@ def stage_line(s: dict) -> str:
 
 
 def stage_name(s: dict) -> str:
-    """``64^3`` for a grid stage, ``128^3 band`` / ``128^3 refine`` for the stages after the grids."""
+    """``64^3`` for a grid stage, ``128^3 band`` / ``128^3 refine`` for the stages after the grids;
+    ``80x126x128`` (X x Y x Z voxels) for a grid of the box's aspect."""
+    from npr_mi.utils import grid_text
+
     kind = s.get("kind", "grid")
-    return f"{s['resolution']}^3" + ("" if kind == "grid" else f" {kind}")
+    return grid_text(s["resolution"], s.get("grid"), cube="^3", times="x") + ("" if kind == "grid" else f" {kind}")
 
 
 @verb

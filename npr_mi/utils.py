@@ -415,3 +415,10 @@ def write_json(path, obj, indent: int = 2) -> list[str]:
     with atomic_path(path, suffix=".json") as tmp:
         Path(tmp).write_text(text)
     return nulled
+
+
+def grid_text(resolution: int, grid=None, cube: str = "³", times: str = "×") -> str:
+    """``128³`` for a cubic grid, ``80×126×128`` (X × Y × Z voxels) for one of the box's aspect."""
+    if grid is None or len(set(int(n) for n in grid)) == 1:
+        return f"{int(resolution)}{cube}"
+    return times.join(str(int(n)) for n in grid)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from npr_mi.data import sphere_cameras
-from npr_mi.data.bbox import (MaskViews, carve_votes, estimate_bbox, fit_bbox, mask_outside_box, pad_bbox,
-                              parse_bbox, select_bbox)
+from npr_mi.data.bbox import (MaskViews, aspect_box, carve_votes, estimate_bbox, fit_bbox, mask_outside_box,
+                              pad_bbox, parse_bbox, select_bbox)
 from npr_mi.data.groundtruth import render_gt
 from npr_mi.fit.hull import hull_density, hull_mask, visual_hull
 
@@ -169,12 +169,13 @@ def test_select_bbox_override_hint_and_report(monkeypatch, capsys):
     lo, hi, src, _ = select_bbox(cams, masks, override=parse_bbox("-2,-2,-2,2,3,2"))
     assert src == "--bbox"
     np.testing.assert_allclose([lo, hi], [[-2, -2, -2], [2, 3, 2]])
-    # the fit's box: a cube around the hull, one line on stderr
+    # the fit's box: a cube around the hull (a sphere's aspect box too), one line on stderr
     monkeypatch.setenv("NPR_MI_QUIET", "0")
-    lo, hi = fit_bbox(cams, masks)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("fit: box [") and "(from masks)" in err[0]
-    assert np.ptp(hi - lo) == pytest.approx(0.0, abs=1e-9) and np.all(hi > r)
+    for aspect in (False, True):
+        lo, hi = fit_bbox(cams, masks, aspect=aspect)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("fit: box [") and "(from masks)" in err[0]
+        assert np.ptp(hi - lo) == pytest.approx(0.0, abs=1e-9) and np.all(hi > r)
     for bad in ("1,2,3", "0,0,0,1,1,0", "a,b,c,d,e,f", "0,0,0,1,1,nan"):
         with pytest.raises(ValueError):
             parse_bbox(bad)
@@ -214,10 +215,12 @@ def test_flat_sheet_fits(tmp_path):
     ds = make_dataset(tmp_path / "sheet.xml", tmp_path / "ds",
                       DatasetConfig(views=12, test_views=3, res=64, spp=4), lines=False)
     data = fit_data(ds)
-    assert np.all(data.bbox_max - data.bbox_min > 1.5)  # a cube around the sheet
+    ext = data.bbox_max - data.bbox_min  # a box of the (tilted) sheet's aspect around it
+    assert ext[0] > 1.8 and ext[1] > 1.3 and ext[2] < 0.6 * ext[0]
     cfg = preset("fast", resolutions=(32,), iterations=(120,), batch_rays=2048, light_grid_res=32,
                  shadow_refresh=50, refine_iterations=0)
     res = fit_field(data, cfg)
+    assert res.field.sigma.shape[2] == 32 and res.field.sigma.shape[0] < 20
     test = load_dataset(ds, "test")
     inter = union = 0
     for cam, g in zip(test.cameras, test.gt):
@@ -265,3 +268,79 @@ def test_density_scale_of_a_box():
     assert c2.weights.tv_sigma == pytest.approx(cfg.weights.tv_sigma / 4)
     with pytest.raises(ValueError, match="bbox"):
         density_scale([0, 0, 0], [0, 0, 0])
+
+
+def test_aspect_box_whole_cells_and_grid_shape():
+    """The aspect box holds the object with its margin in whole cells of side / cells; every stage
+    of 32·k voxels along its largest side then has cubic voxels, and a cube gives R³."""
+    from npr_mi.field.grid import Field, grid_shape
+
+    lo0, hi0 = np.array([0.3, -0.2, 0.25]) - [1.0, 0.4, 0.05], np.array([0.3, -0.2, 0.25]) + [1.0, 0.4, 0.05]
+    lo, hi = aspect_box(lo0, hi0, margin=0.06, cells=32)
+    side = 2.0 * 1.06
+    np.testing.assert_allclose(0.5 * (lo + hi), [0.3, -0.2, 0.25], atol=1e-12)
+    np.testing.assert_allclose((hi - lo)[0], side)  # the largest side: padded, 32 cells exactly
+    assert np.all(lo <= lo0 - 0.03 * 2.0 + 1e-12) and np.all(hi >= hi0 + 0.03 * 2.0 - 1e-12)
+    n = (hi - lo) / (side / 32)
+    np.testing.assert_allclose(n, np.round(n), atol=1e-9)
+    assert np.all((hi - lo) - (hi0 - lo0 + 0.06 * 2.0) < side / 32 + 1e-12)  # rounded up by < 1 cell
+    for R in (32, 64, 128, 256):
+        shape = grid_shape(lo, hi, R)
+        assert shape[2] == R and shape == tuple(int(round(k)) * R // 32 for k in n[::-1])
+        vs = Field(lo, hi, np.zeros(shape, np.float32)).voxel_size
+        np.testing.assert_allclose(vs, vs[0], rtol=1e-9)
+    assert grid_shape([-1] * 3, [1] * 3, 48) == (48, 48, 48)
+    assert grid_shape([0, 0, 0], [1, 1, 1e-4], 64) == (2, 64, 64)  # never fewer than 2 voxels
+    with pytest.raises(ValueError, match="bbox"):
+        grid_shape([0, 0, 0], [1, 0, 1], 32)
+    with pytest.raises(ValueError, match="res"):
+        grid_shape([0, 0, 0], [1, 1, 1], 0)
+    with pytest.raises(ValueError, match="bbox"):
+        aspect_box([0, 0, 0], [1, 1, 0])
+
+
+#: An elongated bar (2 × 0.5 × 0.5), lit and coloured: a cube around it is 84 % empty.
+BAR_XML = """<scene version="3.0.0">
+  <shape type="cube"><transform name="to_world"><scale value="0.8, 0.2, 0.2"/>
+    <rotate y="1" angle="8"/></transform>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf>
+  </shape>
+  <emitter type="directional"><vector name="direction" value="-0.4, -0.8, -0.45"/>
+    <rgb name="irradiance" value="3, 3, 3"/></emitter>
+  <emitter type="constant"><rgb name="radiance" value="0.3, 0.3, 0.3"/></emitter>
+</scene>
+"""
+
+
+def test_elongated_object_fits_a_grid_of_its_aspect(tmp_path):
+    """An elongated bar: the aspect box's grids have cubic voxels and about a third of a cube's,
+    the shadow grids follow them, and the fit is as good as in a cube."""
+    from npr_mi.data import DatasetConfig, load_dataset, make_dataset
+    from npr_mi.field.shading_model import render_rgb
+    from npr_mi.fit import fit_data, fit_field
+    from npr_mi.fit.config import preset
+
+    (tmp_path / "bar.xml").write_text(BAR_XML)
+    ds = make_dataset(tmp_path / "bar.xml", tmp_path / "ds",
+                      DatasetConfig(views=12, test_views=3, res=48, spp=4), lines=False)
+    test = load_dataset(ds, "test")
+    cfg = preset("fast", resolutions=(16, 32), iterations=(60, 60), batch_rays=2048, light_grid_res=32,
+                 shadow_refresh=50, refine_iterations=0)
+    out = {}
+    for box in ("aspect", "cube"):
+        data = fit_data(ds, box=box, cells=16)
+        res = fit_field(data, cfg.replace(box=box))
+        f = res.field
+        inter = union = 0
+        for cam, g in zip(test.cameras, test.gt):
+            _, a = render_rgb(res.model, cam)
+            m, p = g["mask"] > 0.5, a > 0.5
+            inter, union = inter + (m & p).sum(), union + (m | p).sum()
+        out[box] = (f.sigma.shape, inter / union, f.voxel_size, res.stats)
+    shape, iou, vs, stats = out["aspect"]
+    assert shape[2] == 32 and shape[0] < 20 and shape[1] < 20  # X along the bar, Y and Z short
+    assert np.prod(shape) < 0.4 * 32 ** 3
+    np.testing.assert_allclose(vs, vs[0], rtol=1e-6)  # cubic voxels
+    assert stats[-1]["grid"] == [shape[2], shape[1], shape[0]]
+    assert out["cube"][0] == (32, 32, 32)
+    assert iou > 0.9 and iou > out["cube"][1] - 0.02

@@ -22,7 +22,8 @@ is never carved, so thin structures (sheets, rods thinner than a voxel) survive.
 :func:`select_bbox` applies the rules of a fit: ``--bbox`` overrides; else
 ``meta.json``'s box is a hint, used when every mask lies inside its projection and it
 is not much larger than the hull box (a warning says why when it is not), else the hull
-box; :func:`fit_bbox` makes the field's cube of it and reports it on stderr.
+box; :func:`fit_bbox` makes the field's box of it (a cube, or a box of the object's aspect:
+:func:`aspect_box`) and reports it on stderr.
 """
 from __future__ import annotations
 
@@ -484,10 +485,34 @@ def fmt_box(lo, hi) -> str:
     return f"{f(lo)} .. {f(hi)}"
 
 
+def aspect_box(bbox_min, bbox_max, margin: float = 0.06, cells: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """A box around ``bbox`` that follows its aspect, for grids of cubic voxels.
+
+    Every side is padded by ``margin`` × the largest side in all (half on each end), then
+    rounded up to a whole number of cells of ``side / cells``, where ``side`` is the padded
+    largest side: a grid of ``k · cells`` voxels along the largest side
+    (:func:`npr_mi.field.grid.grid_shape`) then has exactly cubic voxels on every axis.
+    The centre stays where it was.
+    """
+    lo, hi = (np.asarray(x, np.float64).reshape(3) for x in (bbox_min, bbox_max))
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        raise ValueError(f"bbox: expected max > min on every axis, got {lo.tolist()}, {hi.tolist()}")
+    if margin < 0 or int(cells) < 1:
+        raise ValueError(f"margin/cells: expected >= 0 / >= 1, got {margin}/{cells}")
+    side = float(np.max(hi - lo)) * (1.0 + margin)
+    cell = side / int(cells)
+    n = np.maximum(1, np.ceil(((hi - lo) + margin * float(np.max(hi - lo))) / cell - 1e-9))
+    c = 0.5 * (lo + hi)
+    return c - 0.5 * n * cell, c + 0.5 * n * cell
+
+
 def fit_bbox(cameras, masks, hint=None, override=None, resolution: int = 128,
-             cube_margin: float = 0.06, report: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """The box of a fitted field: ``override`` (``--bbox``) as it is; else a cube around
-    :func:`select_bbox`'s object box, padded by ``cube_margin`` × its largest extent.
+             cube_margin: float = 0.06, report: bool = True, aspect: bool = False,
+             cells: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """The box of a fitted field: ``override`` (``--bbox``) as it is; else a box around
+    :func:`select_bbox`'s object box, padded by ``cube_margin`` × its largest extent: a cube,
+    or with ``aspect`` a box of the object's aspect in whole cells of ``side / cells``
+    (:func:`aspect_box`), whose grids then spend no voxels on empty axes.
 
     With ``report`` (and not ``--quiet``) one line on stderr gives the box and where it
     comes from, and one more any warning of :func:`select_bbox`.
@@ -504,9 +529,12 @@ def fit_bbox(cameras, masks, hint=None, override=None, resolution: int = 128,
     lo, hi, source, warning = select_bbox(cameras, masks, override=override, hint=hint,
                                           resolution=resolution)
     if source != "--bbox":
-        c = 0.5 * (lo + hi)
-        h = 0.5 * float(np.max(hi - lo)) * (1.0 + cube_margin)
-        lo, hi = c - h, c + h
+        if aspect:
+            lo, hi = aspect_box(lo, hi, cube_margin, cells)
+        else:
+            c = 0.5 * (lo + hi)
+            h = 0.5 * float(np.max(hi - lo)) * (1.0 + cube_margin)
+            lo, hi = c - h, c + h
     if report and not quiet():
         if warning:
             print(f"npr-mi: warning: {warning}", file=sys.stderr)

@@ -64,6 +64,39 @@ def _as_grid(a, name: str, channels: int | None) -> np.ndarray | None:
     return a
 
 
+def grid_shape(bbox_min, bbox_max, res: int, min_voxels: int = 2) -> tuple[int, int, int]:
+    """(Z, Y, X) voxels of a grid of (nearly) cubic voxels over a box: ``res`` along its largest side.
+
+    The other axes get ``res`` times their share of the largest side, rounded, and at least
+    ``min_voxels`` (or ``res`` if smaller): a flat or elongated box spends no voxels on empty
+    space, and a cubic box gives ``res``³.  A box whose sides are whole multiples of
+    ``side / r`` (:func:`npr_mi.data.bbox.aspect_box` with ``cells = r``) gives exactly cubic
+    voxels at every ``res`` that ``r`` divides.
+
+    Parameters
+    ----------
+    bbox_min, bbox_max : (3,) array
+        The box (x, y, z).
+    res : int
+        Voxels along the box's largest side (>= 1).
+    min_voxels : int
+        Fewest voxels on any axis.
+
+    Returns
+    -------
+    (Z, Y, X) tuple of ints
+    """
+    ext = np.asarray(bbox_max, np.float64).reshape(3) - np.asarray(bbox_min, np.float64).reshape(3)
+    if not (np.all(np.isfinite(ext)) and np.all(ext > 0)):
+        raise ValueError(f"bbox: expected max > min on every axis, got extents {ext.tolist()}")
+    res = int(res)
+    if res < 1:
+        raise ValueError(f"res: must be >= 1, got {res}")
+    lo = min(res, int(min_voxels))
+    n = [max(lo, min(res, int(np.floor(res * e / ext.max() + 0.5 - 1e-6)))) for e in ext]
+    return (n[2], n[1], n[0])
+
+
 def sanitize_sigma(sigma: np.ndarray) -> np.ndarray:
     """σ with NaN and negatives set to 0 and values clamped to ``[0, SIGMA_MAX]`` (float32)."""
     s = np.nan_to_num(np.asarray(sigma, dtype=np.float32), nan=0.0, posinf=SIGMA_MAX, neginf=0.0)

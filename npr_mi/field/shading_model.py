@@ -30,7 +30,7 @@ import numpy as np
 
 from ..jit import aligned, safe_normalize, upload
 from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
-from .grid import Field, ray_box
+from .grid import Field, grid_shape, ray_box
 from .normals import central_difference_normal
 from .sh import sh_count, sh_irradiance
 
@@ -171,7 +171,8 @@ class ShadingModel:
     # --- parameters -------------------------------------------------------
     @property
     def resolution(self) -> int:
-        return int(self.field.sigma.shape[0])
+        """σ's voxels along the box's largest side."""
+        return int(max(self.field.sigma.shape))
 
     @property
     def voxel_size(self) -> np.ndarray:
@@ -335,10 +336,11 @@ class ShadingModel:
             L["type"] == "constant" for L in self.lights)
         if not keys and not want_ao:
             return 0.0
-        R = int(min(res, self.resolution))
+        # the grids' voxels are about σ's, res at most along the box's largest side
+        shape = self.field.sigma.shape if res >= self.resolution else grid_shape(self.bbox_min, self.bbox_max, res)
         with dr.suspend_grad():
             lo, ext = self.bbox_min, self.bbox_max - self.bbox_min
-            ax = [lo[a] + (np.arange(R) + 0.5) / R * ext[a] for a in range(3)]
+            ax = [lo[a] + (np.arange(n) + 0.5) / n * ext[a] for a, n in enumerate(shape[::-1])]
             zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
             p = mi.Point3f(mi.Float(xx.ravel()), mi.Float(yy.ravel()), mi.Float(zz.ravel()))
             step = float(np.min(self.field.voxel_size))  # the dense grid's voxels (shadows are coarse)
@@ -355,7 +357,7 @@ class ShadingModel:
                     tmax = dr.norm(dv)
                     l = dv / dr.fmax(tmax, 1e-8)
                 T = self._transmittance(p, l, tmax, step)
-                self.shadow[key] = self._grid_texture(T, R)
+                self.shadow[key] = self._grid_texture(T, shape)
             if want_ao:
                 # mean transmittance over a Fibonacci sphere of directions; a point on an
                 # unoccluded flat surface sees half of them, hence the factor 2
@@ -368,13 +370,13 @@ class ShadingModel:
                 for k in range(K):
                     l = mi.Vector3f(float(rc[k] * np.cos(ph[k])), float(zc[k]), float(rc[k] * np.sin(ph[k])))
                     V += self._transmittance(p, l, mi.Float(np.inf), step)
-                self.shadow["ao"] = self._grid_texture(dr.minimum(V * (2.0 / K), 1.0), R)
+                self.shadow["ao"] = self._grid_texture(dr.minimum(V * (2.0 / K), 1.0), shape)
         return time.perf_counter() - t0
 
     @staticmethod
-    def _grid_texture(values, R: int):
+    def _grid_texture(values, shape):
         dr.eval(values)
-        return mi.Texture3f(mi.TensorXf(values, shape=(R, R, R, 1)), use_accel=False,
+        return mi.Texture3f(mi.TensorXf(values, shape=tuple(int(n) for n in shape) + (1,)), use_accel=False,
                             filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
 
     @dr.syntax

@@ -16,6 +16,9 @@ import dataclasses
 import json
 from dataclasses import dataclass, field as dc_field
 
+#: Field boxes a fit may use (:attr:`FitConfig.box`).
+BOXES = ("aspect", "cube")
+
 #: Preset names, in the column order of :data:`PRESET_TABLE`.
 PRESETS = ("fast", "default", "quality", "baseline", "baseline-fast", "fine", "dense")
 
@@ -89,7 +92,14 @@ class FitConfig:
     preset: str = "default"
     """Name of the preset this config was made from (informative)."""
     resolutions: tuple = (32, 64, 128)
-    """Grid resolution of each coarse-to-fine stage (voxels per axis)."""
+    """Grid resolution of each coarse-to-fine stage: voxels along the box's largest side (the
+    other axes get as many as cubic voxels need, see ``box``)."""
+    box: str = "aspect"
+    """The field box when ``--bbox`` does not give one: ``aspect``, the object's box padded by 6 %
+    of its largest side, in whole voxels of the first stage (grids of cubic voxels that spend
+    none on empty axes: spot's 128³ stage holds 76 × 128 × 128 voxels, 0.59 of 128³, truss's
+    128 × 36 × 40, 0.09), and a ray batch draws fewer pixels off the object;
+    ``cube``, a cube around the object (grids of ``R``³ voxels, the frozen baselines)."""
     iterations: tuple = (200, 250, 250)
     """Optimiser steps per stage."""
     batch_rays: int = 8192
@@ -206,6 +216,8 @@ class FitConfig:
         if len(self.iterations) != len(self.resolutions) or any(i < 0 for i in self.iterations):
             raise ValueError(f"iterations: expected {len(self.resolutions)} non-negative counts, "
                              f"got {self.iterations}")
+        if self.box not in BOXES:
+            raise ValueError(f"box: expected one of {', '.join(BOXES)}, got {self.box!r}")
         if self.batch_rays < 1:
             raise ValueError(f"batch_rays: must be >= 1, got {self.batch_rays}")
         if self.refine_iterations < 0:
@@ -321,7 +333,7 @@ def _check_value(key: str, kind, value):
 
 #: The type of each FitConfig field as :meth:`FitConfig.from_dict` checks it.
 _FIELD_TYPES = {
-    "preset": str, "resolutions": "ints", "iterations": "ints", "batch_rays": int,
+    "preset": str, "resolutions": "ints", "box": str, "iterations": "ints", "batch_rays": int,
     "lr_sigma": float, "lr_albedo": float, "lr_roughness": float, "lr_light": float,
     "lr_decay_per_stage": float, "step_scale": float, "sigma_init": float, "hull_threshold": float,
     "hull_carve": bool, "normal_grid_blur": float, "normal_sigma_sat": float,
@@ -341,6 +353,7 @@ _FIELD_TYPES = {
 PRESET_TABLE = {
     # field                 fast            default            quality      baseline           baseline-fast
     "resolutions":          ((32, 64),      (32, 64, 128),     (32, 64, 128), (32, 64, 128), (32, 64)),
+    "box":                  ("aspect",      "aspect",          "aspect", "cube", "cube"),
     "iterations":           ((150, 150),    (200, 250, 250),   (300, 400, 600), (200, 250, 250), (150, 150)),
     "batch_rays":           (4096,          8192,              16384, 8192, 4096),
     "lr_sigma":             (4.0,           4.0,               4.0, 4.0, 4.0),

@@ -102,17 +102,22 @@ def jsonable(x):
     return x
 
 
-def fit_data(dataset, split: str = "train", hide_lights: bool = False, bbox=None) -> FitData:
+def fit_data(dataset, split: str = "train", hide_lights: bool = False, bbox=None, box: str = "aspect",
+             cells: int = 32) -> FitData:
     """:class:`FitData` from a dataset directory or a loaded dataset.
 
     ``dataset`` is a path (read with ``npr_mi.data.load_dataset``) or an object
     with ``cameras``, ``images``, ``lights`` and ``meta`` (``bbox``,
     ``diffuse_only``).  ``hide_lights`` drops the lights (unknown-light fit); so do
     lights the model cannot shade (:func:`npr_mi.shading.lights.model_lights`).
-    The box is ``bbox`` (``(min xyz, max xyz)``, e.g. ``--bbox``) when given, else a cube
+    The box is ``bbox`` (``(min xyz, max xyz)``, e.g. ``--bbox``) when given, else a box
     around the visual hull of the masks, with ``meta.bbox`` as a hint
-    (:func:`npr_mi.data.bbox.fit_bbox`).
+    (:func:`npr_mi.data.bbox.fit_bbox`): with ``box="aspect"`` it follows the object's aspect
+    in whole cells of its largest side / ``cells`` (the first stage's resolution, so that every
+    stage's voxels are cubic), with ``box="cube"`` it is a cube (:attr:`FitConfig.box`).
     """
+    if box not in ("aspect", "cube"):
+        raise ValueError(f"box: expected 'aspect' or 'cube', got {box!r}")
     if isinstance(dataset, FitData):
         return dataset
     if isinstance(dataset, (str, os.PathLike)):
@@ -130,7 +135,8 @@ def fit_data(dataset, split: str = "train", hide_lights: bool = False, bbox=None
     from ..data.bbox import fit_bbox
 
     cameras, images = list(get("cameras")), np.asarray(get("images"), np.float32)
-    bbox_min, bbox_max = fit_bbox(cameras, images[..., 3], hint=meta.get("bbox"), override=bbox)
+    bbox_min, bbox_max = fit_bbox(cameras, images[..., 3], hint=meta.get("bbox"), override=bbox,
+                                  aspect=box == "aspect", cells=int(cells))
     diffuse = bool(meta.get("all_diffuse", meta.get("diffuse_only", False)))
     lights = [] if hide_lights else (model_lights(get("lights", [])) or [])
     return FitData(cameras, images, lights, bbox_min, bbox_max, diffuse)

@@ -12,10 +12,19 @@ from scipy import ndimage
 from ..field.units import REFERENCE_SIDE, density_scale  # noqa: F401  (the fit's density units)
 
 
-def _centers(bbox_min, bbox_max, res: int) -> np.ndarray:
+def _shape(res) -> tuple[int, int, int]:
+    """(Z, Y, X) of ``res``: an int (a cube of ``res``³ voxels) or a (Z, Y, X) shape."""
+    shape = (int(res),) * 3 if np.ndim(res) == 0 else tuple(int(n) for n in res)
+    if len(shape) != 3 or min(shape) < 1:
+        raise ValueError(f"res: expected an int or a (Z, Y, X) shape of sizes >= 1, got {res}")
+    return shape
+
+
+def _centers(bbox_min, bbox_max, shape) -> np.ndarray:
     lo = np.asarray(bbox_min, np.float64)
     ext = np.asarray(bbox_max, np.float64) - lo
-    ax = [lo[a] + (np.arange(res) + 0.5) / res * ext[a] for a in range(3)]
+    nz, ny, nx = _shape(shape)
+    ax = [lo[a] + (np.arange(n) + 0.5) / n * ext[a] for a, n in enumerate((nx, ny, nz))]
     zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
     return np.stack([xx, yy, zz], axis=-1)
 
@@ -25,7 +34,7 @@ def default_tolerance(n_views: int) -> int:
     return int(n_views) // 25
 
 
-def visual_hull(cameras, masks, bbox_min, bbox_max, res: int, threshold: float = 0.5,
+def visual_hull(cameras, masks, bbox_min, bbox_max, res, threshold: float = 0.5,
                 supersample: int = 2, tolerance: int | None = None) -> np.ndarray:
     """Fraction of each voxel inside the visual hull of ``masks``.
 
@@ -49,8 +58,8 @@ def visual_hull(cameras, masks, bbox_min, bbox_max, res: int, threshold: float =
         carvings, so that a second hull at the same lattice costs nothing).
     bbox_min, bbox_max : (3,) array
         Box of the grid.
-    res : int
-        Voxels per axis of the result.
+    res : int or (Z, Y, X) ints
+        Voxels per axis of the result (:func:`npr_mi.field.grid.grid_shape` of a box).
     threshold : float
         Alpha above which a pixel belongs to the mask, in [0, 1).
     supersample : int
@@ -61,20 +70,21 @@ def visual_hull(cameras, masks, bbox_min, bbox_max, res: int, threshold: float =
 
     Returns
     -------
-    (res, res, res) float32 array in [0, 1], indexed [z, y, x].
+    (Z, Y, X) float32 array in [0, 1] (``(res, res, res)`` for an int ``res``).
     """
     from npr_mi.data.bbox import MaskViews, carve_votes
 
-    if res < 1 or supersample < 1:
-        raise ValueError(f"res/supersample: must be >= 1, got {res}/{supersample}")
+    shape = _shape(res)
+    if supersample < 1:
+        raise ValueError(f"supersample: must be >= 1, got {supersample}")
     if not 0.0 <= threshold < 1.0:
         raise ValueError(f"threshold: must lie in [0, 1), got {threshold}")
     if not isinstance(masks, MaskViews):
         masks = MaskViews(cameras, masks, threshold)  # validates them; both carvings below share it
     if tolerance is None:
         tolerance = default_tolerance(len(cameras))
-    fine = res * supersample
-    cell = (np.asarray(bbox_max, np.float64) - np.asarray(bbox_min, np.float64)) / fine
+    fine = tuple(n * supersample for n in shape)
+    cell = (np.asarray(bbox_max, np.float64) - np.asarray(bbox_min, np.float64)) / np.array(fine[::-1])
     box = tuple(np.asarray(bbox_min, np.float64).tolist()) + tuple(np.asarray(bbox_max, np.float64).tolist())
 
     def carve(radius):
@@ -88,10 +98,10 @@ def visual_hull(cameras, masks, bbox_min, bbox_max, res: int, threshold: float =
 
     def fraction(radius):
         keep = carve(radius)
-        occ = keep.reshape(fine, fine, fine).astype(np.float32)
+        occ = keep.reshape(fine).astype(np.float32)
         if supersample > 1:
             s = supersample
-            occ = occ.reshape(res, s, res, s, res, s).mean(axis=(1, 3, 5))
+            occ = occ.reshape(shape[0], s, shape[1], s, shape[2], s).mean(axis=(1, 3, 5))
         return occ
 
     centre = fraction(0.0)
@@ -124,8 +134,9 @@ def _overlap(n_in: int, n_out: int) -> np.ndarray:
     return ((a0 < b1 - eps) & (b0 < a1 - eps)).astype(np.float32)
 
 
-def hull_mask(hull: np.ndarray, res: int, dilate: int = 1) -> np.ndarray:
-    """Boolean (res, res, res) mask of the voxels that may hold density.
+def hull_mask(hull: np.ndarray, res, dilate: int = 1) -> np.ndarray:
+    """Boolean mask of the voxels of a ``res`` grid (an int for ``res``³, or a (Z, Y, X) shape)
+    that may hold density.
 
     Every voxel of ``res`` that overlaps a voxel of ``hull`` (a :func:`visual_hull`
     fraction at any resolution) with a non-zero fraction stays free, dilated by
@@ -136,11 +147,12 @@ def hull_mask(hull: np.ndarray, res: int, dilate: int = 1) -> np.ndarray:
     h = np.asarray(hull, np.float32)
     if h.ndim != 3:
         raise ValueError(f"hull: expected a (Z, Y, X) grid, got shape {h.shape}")
-    if res < 1 or dilate < 0:
-        raise ValueError(f"res/dilate: must be >= 1 / >= 0, got {res}/{dilate}")
+    shape = _shape(res)
+    if dilate < 0:
+        raise ValueError(f"dilate: must be >= 0, got {dilate}")
     m = (h > 1e-3).astype(np.float32)
     for ax in range(3):
-        m = np.moveaxis(np.tensordot(m, _overlap(m.shape[ax], res), axes=([ax], [0])), -1, ax)
+        m = np.moveaxis(np.tensordot(m, _overlap(m.shape[ax], shape[ax]), axes=([ax], [0])), -1, ax)
     m = m > 0.5
     if dilate > 0:
         m = ndimage.binary_dilation(m, structure=np.ones((3, 3, 3), bool), iterations=int(dilate))

@@ -62,13 +62,13 @@ from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.occupancy import sample_support
 from ..field.shading_model import ShadingModel
 from ..jit import local_scatter_reductions, upload as upload_array
-from ..utils import note, progress
+from ..utils import grid_text, note, progress
 from . import losses
 from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
 from .config import FitConfig, preset as make_preset
 from .data import FitData, Rays, fit_data
 from .hull import density_scale, hull_mask, visual_hull, world_config
-from .params import (band_base, band_normals, band_of, init_band, initial_params, result_field,
+from .params import (band_base, band_normals, band_of, init_band, initial_params, result_field, stage_shape,
                      stage_field, upload, upsample)
 
 
@@ -189,7 +189,8 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     kind = stage_kinds(cfg)[index]
     refine, in_band = kind == "refine", kind == "band"
     R = cfg.resolutions[min(index, n_grid - 1)]
-    params = upsample(params, R)
+    shape = stage_shape(data, R)  # R voxels along the box's largest side, cubic voxels
+    params = upsample(params, shape)
     decay = cfg.lr_decay_per_stage ** min(index, n_grid - 1)
     if in_band and "band_index" not in params:
         params.update(init_band(params, data, cfg))
@@ -228,12 +229,12 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         layout = band_of(params)
         if any(k.startswith("band_") for k in opt.keys()):  # steps update an atlas: their bookkeeping
             band = _band_bookkeeping(layout, hull, band_base(params, data) if in_band else None,
-                                     dilate=2 * max(1, layout.shape[0] // R))
+                                     dilate=2 * max(1, layout.shape[0] // shape[0]))
         sigma_texels = sigma_texels | layout.cell_mask(sigma_texels.shape)
     if in_band:  # σ may grow in the band's bricks only (the dense σ is fixed)
         integrator.set_support(sample_support(sigma_texels))
     elif hull is not None and "sigma" in opt.keys():
-        carve_np = hull_mask(hull, R, dilate=2)
+        carve_np = hull_mask(hull, shape, dilate=2)
         carve = upload_array(carve_np[..., None], mi.TensorXf)
         # σ lives in the carve after the first projection; before it, also where the
         # resampled previous stage left density
@@ -274,7 +275,7 @@ def _band_bookkeeping(band, hull, base=None, dilate: int = 4) -> dict:
     lattice = band.lattice_index()
     carve = np.ones(owner.size, np.float32)
     if hull is not None:
-        fine = hull_mask(hull, band.shape[0], dilate=dilate)
+        fine = hull_mask(hull, band.shape, dilate=dilate)
         if fine.shape == band.shape:
             carve = np.where(owner >= 0, fine.ravel()[lattice], 1.0).astype(np.float32)  # copies as owners
     out = {"owner": upload_array(np.where(owner < 0, 0, owner), mi.Int32, np.int32),
@@ -292,7 +293,7 @@ def _surface(sigma: np.ndarray, data: FitData, cfg: FitConfig, R: int) -> dict |
         return None
     lo = np.asarray(data.bbox_min, np.float64)
     ext = np.asarray(data.bbox_max, np.float64) - lo
-    p = lo + (sv["ijk"] + 0.5) / R * ext
+    p = lo + (sv["ijk"] + 0.5) / np.array(sigma.shape[::-1], np.float64) * ext  # ijk: (x, y, z)
     return {"index": upload_array(sv["index"], mi.UInt32, np.uint32), "p": upload_array(p, mi.Point3f),
             "n": upload_array(sv["normal"], mi.Vector3f), "weight": upload_array(sv["weight"], mi.Float)}
 
@@ -506,7 +507,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
     hull = None
     if cfg.hull_carve:
         hull = visual_hull(data.cameras, data.mask_views(cfg.hull_threshold), data.bbox_min, data.bbox_max,
-                           max(64, cfg.resolutions[0]), cfg.hull_threshold, supersample=1)
+                           stage_shape(data, max(64, cfg.resolutions[0])), cfg.hull_threshold, supersample=1)
 
     kinds = stage_kinds(cfg)
     n_stages = len(kinds)
@@ -514,7 +515,8 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         t_stage = time.perf_counter()
         st, params = begin_stage(index, params, data, cfg, model, integ, rays, hull, seed)
         losses_, mses = [], []
-        bar = progress(range(st.iterations), desc=f"{desc} {st.resolution}³"
+        grid = [int(n) for n in params["sigma"].shape[2::-1]]  # (X, Y, Z) voxels of the dense grids
+        bar = progress(range(st.iterations), desc=f"{desc} {grid_text(st.resolution, grid)}"
                        + ("" if st.kind == "grid" else " " + st.kind), leave=False)
         for it in bar:
             with local_scatter_reductions():  # one adjoint kernel for every stage's grids
@@ -530,7 +532,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         params = st.params_numpy(params)
         seconds = time.perf_counter() - t_stage
         tail = mses[-max(1, min(20, len(mses))):] if mses else [float("nan")]
-        entry = {"stage": index, "resolution": st.resolution, "iterations": len(losses_),
+        entry = {"stage": index, "resolution": st.resolution, "grid": grid, "iterations": len(losses_),
                  "planned": st.iterations,
                  "seconds": seconds, "kind": st.kind,
                  "loss": float(np.mean(losses_[-20:])) if losses_ else float("nan"),
@@ -566,7 +568,7 @@ def fit(dataset, out_path, preset: str = "default", resume: bool = False, seed: 
     if out_path.suffix != ".npz":
         raise ValueError(f"out: expected a .npz path, got {out_path}")
     cfg = config if config is not None else make_preset(preset)
-    data = fit_data(dataset, "train", hide_lights=hide_lights, bbox=bbox)
+    data = fit_data(dataset, "train", hide_lights=hide_lights, bbox=bbox, box=cfg.box, cells=cfg.resolutions[0])
     ck = checkpoint_path(out_path)
     remove_stale_temporaries(ck)
     if resume and not ck.exists():

@@ -11,7 +11,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..field.grid import Field
+from ..field.grid import Field, grid_shape
 from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.occupancy import build_occupancy
 from ..field.sh import constant_radiance_coeffs
@@ -22,6 +22,12 @@ from .hull import density_scale, hull_density, visual_hull
 from .losses import LUMA
 
 
+def stage_shape(data: FitData, res: int) -> tuple[int, int, int]:
+    """(Z, Y, X) voxels of a stage of resolution ``res`` over the data's box: ``res`` along its
+    largest side, cubic voxels (:func:`~npr_mi.field.grid.grid_shape`)."""
+    return grid_shape(data.bbox_min, data.bbox_max, res)
+
+
 def initial_params(data: FitData, cfg: FitConfig, specular: bool, unknown_lights: bool) -> dict:
     """Numpy parameters of stage 0: σ of the visual hull, albedo (and roughness) 0.5, lights.
 
@@ -29,14 +35,14 @@ def initial_params(data: FitData, cfg: FitConfig, specular: bool, unknown_lights
     times :func:`~npr_mi.fit.hull.density_scale` of the data's box, so that a scene scaled by
     ``s`` starts from the same opacity per voxel (σ / s).
     """
-    R = cfg.resolutions[0]
-    hull = visual_hull(data.cameras, data.mask_views(cfg.hull_threshold), data.bbox_min, data.bbox_max, R,
+    shape = stage_shape(data, cfg.resolutions[0])
+    hull = visual_hull(data.cameras, data.mask_views(cfg.hull_threshold), data.bbox_min, data.bbox_max, shape,
                        cfg.hull_threshold)
     sigma0 = cfg.sigma_init * density_scale(data.bbox_min, data.bbox_max)
     p = {"sigma": hull_density(hull, sigma0)[..., None],
-         "albedo": np.full((R, R, R, 3), 0.5, np.float32)}
+         "albedo": np.full(shape + (3,), 0.5, np.float32)}
     if specular:
-        p["roughness"] = np.full((R, R, R, 1), 0.5, np.float32)
+        p["roughness"] = np.full(shape + (1,), 0.5, np.float32)
     if unknown_lights:
         est = estimate_lights(data, p["sigma"][..., 0], cfg.sh_degree, cfg.fit_sun) \
             if cfg.light_init == "data" else None
@@ -130,15 +136,16 @@ def estimate_lights(data: FitData, sigma: np.ndarray, degree: int, sun: bool, vi
     return out
 
 
-def upsample(params: dict, res: int) -> dict:
-    """Grids of ``params`` resampled (trilinear, clamped borders) to ``res``³; vectors and the
-    band's arrays unchanged."""
+def upsample(params: dict, shape) -> dict:
+    """Grids of ``params`` resampled (trilinear, clamped borders) to ``shape`` ((Z, Y, X), or an
+    int for a cube); vectors and the band's arrays unchanged."""
+    shape = (int(shape),) * 3 if np.ndim(shape) == 0 else tuple(int(n) for n in shape)
     out = {}
     for k, v in params.items():
-        if v.ndim == 4 and v.shape[0] != res and not k.startswith("band_"):
-            t = dr.resample(mi.TensorXf(v), (res, res, res, v.shape[3]), filter="linear",
+        if v.ndim == 4 and v.shape[:3] != shape and not k.startswith("band_"):
+            t = dr.resample(mi.TensorXf(v), shape + (v.shape[3],), filter="linear",
                             boundary="nearest")
-            out[k] = np.array(t, np.float32).reshape(res, res, res, v.shape[3])
+            out[k] = np.array(t, np.float32).reshape(shape + (v.shape[3],))
         else:
             out[k] = v
     return out
@@ -235,7 +242,7 @@ def band_normals(params: dict, data: FitData, cfg: FitConfig) -> np.ndarray:
     """
     field = stage_field(data, {k: v for k, v in params.items() if k != "band_normal"})
     dense = field.lattice_sigma()
-    n = smoothed_normals(dense, normal_blur_voxels(cfg.band_normal_blur, dense.shape[2]), cfg.normal_sigma_sat,
+    n = smoothed_normals(dense, normal_blur_voxels(cfg.band_normal_blur, max(dense.shape)), cfg.normal_sigma_sat,
                          dtype=np.float32)
     del dense
     field.band.set_dense("normal", n)
@@ -285,7 +292,7 @@ def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: 
         meta["normal_source"] = "learned" if cfg.lr_normal > 0 else "smoothed"
         meta["shaded_with_normal_grid"] = True
     elif cfg.normal_grid_blur > 0:
-        normal = smoothed_normals(sigma, normal_blur_voxels(cfg.normal_grid_blur, sigma.shape[0]),
+        normal = smoothed_normals(sigma, normal_blur_voxels(cfg.normal_grid_blur, max(sigma.shape)),
                                   cfg.normal_sigma_sat * ks)
         meta["normal_source"] = "smoothed"
     else:
