@@ -48,13 +48,15 @@ def test_evaluate_reports_accurate_geometry(tiny):
     rep = evaluate(out, ds)
     assert REPORT_KEYS <= set(rep)
     assert rep["views"] == 2 and rep["resolution"] == [32, 32]
-    # just above the measured values (IoU 0.976, 14.96°, 0.0286, 27.04 dB, albedo 23.08 dB; 2-thread
-    # runs differ in the third digit).  The sphere's box has side 1.70, so its density settings are
-    # those of the reference box times 1.25 (npr_mi.field.units).
-    assert rep["mask_iou"] > 0.965
+    # just past the measured values (seeds 0 and 1: IoU 0.976 / 0.967, 13.8 / 15.1°, 0.026, 26.42 /
+    # 26.45 dB, albedo 23.28 / 23.46 dB; 2-thread runs differ in the third digit; drawing the rays
+    # among those that can meet density costs this 60-step fit 0.6 dB of test PSNR, and gains the
+    # full fits 0.1-0.7 dB).  The sphere's box has side 1.70, so its density settings are those of
+    # the reference box times 1.25 (npr_mi.field.units).
+    assert rep["mask_iou"] > 0.96
     assert rep["normal_mae_deg"] < 16.5
     assert rep["depth_rel_err"] < 0.03
-    assert rep["psnr"] > 26.5 and rep["albedo_psnr"] > 22.7
+    assert rep["psnr"] > 26.2 and rep["albedo_psnr"] > 22.9
     assert rep["fit_seconds"] > 0 and rep["render_ms_per_frame"] > 0
     json.dumps(rep)  # serialisable as it is
 

@@ -333,3 +333,40 @@ def test_fitted_grids_are_zero_where_no_lookup_can_read_them_and_render_the_same
     rgb_b, _ = render_rgb(ShadingModel.from_field(whole), data.cameras[0])
     assert rgb_a.max() > 0.1
     np.testing.assert_array_equal(rgb_a, rgb_b)
+
+
+def test_rays_that_cannot_meet_density_are_left_out_of_the_batches(data):
+    """A stage draws its rays among those with a sample in its support (or a non-zero alpha): the
+    others render no opacity at any jitter after the stage's steps, so their loss and gradients
+    were exactly zero."""
+    from npr_mi.fit import loop
+    from npr_mi.fit.params import initial_params, stage_field
+
+    cfg = _tiny(resolutions=(32,), iterations=(20,), lr_sigma=40.0, light_grid_res=32)
+    rays = loop.Rays(data, cfg.background)
+    params = initial_params(data, cfg, False, False)
+    model = loop._model_for(data, cfg, stage_field(data, params), False)
+    integ = mi.load_dict({"type": "field_fit", "step_scale": float(cfg.step_scale)})
+    integ.model = model
+    hull = visual_hull(data.cameras, data.mask_views(cfg.hull_threshold), data.bbox_min, data.bbox_max,
+                       64, cfg.hull_threshold, supersample=1)
+    st, params = loop.begin_stage(0, params, data, cfg, model, integ, rays, hull, 0)
+    assert st.pool is not None and 0.2 < len(st.pool) / len(rays) < 0.9
+    out = np.setdiff1d(np.arange(len(rays)), st.pool)
+    assert np.all(rays.alpha[out] == 0) and np.all(rays.alpha[st.pool[rays.alpha[st.pool] > 0]] > 0)
+    assert (rays.alpha[st.pool] > 0).sum() == (rays.alpha > 0).sum()  # every ray on the object is kept
+    for it in range(st.iterations):
+        idx, _ = rays.draw(st.seed, st.index, it, cfg.batch_rays, pool=st.pool)
+        assert np.isin(idx, st.pool).all()
+        loop.step(st, it)
+    integ.set_support(None)  # the whole chord: σ anywhere
+    o, d, _, _ = rays.batch(out)
+    with dr.suspend_grad():
+        for j in (0.0, 0.37, 0.999):
+            L, A = integ.march(dr.ADMode.Primal, o, d, dr.full(mi.Float, j, len(out)))[:2]
+            assert float(dr.max(A)[0]) == 0.0
+    integ.set_support(None)
+    o, d, _, _ = rays.batch(st.pool)
+    with dr.suspend_grad():
+        A = integ.march(dr.ADMode.Primal, o, d, dr.full(mi.Float, 0.5, len(st.pool)))[1]
+    assert float(dr.max(A)[0]) > 0.5  # the test can fail: the kept rays do meet the sphere

@@ -100,6 +100,10 @@ class FitConfig:
     none on empty axes: spot's 128³ stage holds 76 × 128 × 128 voxels, 0.59 of 128³, truss's
     128 × 36 × 40, 0.09), and a ray batch draws fewer pixels off the object;
     ``cube``, a cube around the object (grids of ``R``³ voxels, the frozen baselines)."""
+    rays_in_support: bool = True
+    """Draw each step's rays only among those that can meet density in the stage (a sample in
+    its support, or a non-zero target alpha): the others have zero loss and gradient at every
+    step (:func:`~npr_mi.fit.loop.rays_meeting`)."""
     iterations: tuple = (200, 250, 250)
     """Optimiser steps per stage."""
     batch_rays: int = 8192
@@ -333,7 +337,7 @@ def _check_value(key: str, kind, value):
 
 #: The type of each FitConfig field as :meth:`FitConfig.from_dict` checks it.
 _FIELD_TYPES = {
-    "preset": str, "resolutions": "ints", "box": str, "iterations": "ints", "batch_rays": int,
+    "preset": str, "resolutions": "ints", "box": str, "rays_in_support": bool, "iterations": "ints", "batch_rays": int,
     "lr_sigma": float, "lr_albedo": float, "lr_roughness": float, "lr_light": float,
     "lr_decay_per_stage": float, "step_scale": float, "sigma_init": float, "hull_threshold": float,
     "hull_carve": bool, "normal_grid_blur": float, "normal_sigma_sat": float,
@@ -354,6 +358,7 @@ PRESET_TABLE = {
     # field                 fast            default            quality      baseline           baseline-fast
     "resolutions":          ((32, 64),      (32, 64, 128),     (32, 64, 128), (32, 64, 128), (32, 64)),
     "box":                  ("aspect",      "aspect",          "aspect", "cube", "cube"),
+    "rays_in_support":      (True,          True,              True, False, False),
     "iterations":           ((150, 150),    (200, 250, 250),   (300, 400, 600), (200, 250, 250), (150, 150)),
     "batch_rays":           (4096,          8192,              16384, 8192, 4096),
     "lr_sigma":             (4.0,           4.0,               4.0, 4.0, 4.0),

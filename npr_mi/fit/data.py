@@ -190,13 +190,16 @@ class Rays:
     def __len__(self):
         return len(self.o)
 
-    def draw(self, seed: int, stage: int, it: int, n: int):
+    def draw(self, seed: int, stage: int, it: int, n: int, pool=None):
         """The batch of step ``it`` of ``stage``: ray indices and per-ray jitter in [0, 1).
 
-        Seeded by ``(seed, stage, it)`` alone, so a resumed fit draws the same batches.
+        Drawn among the rays ``pool`` (indices) when given, else among all.  Seeded by
+        ``(seed, stage, it)`` alone, so a resumed fit draws the same batches.
         """
         rng = np.random.default_rng([seed, stage, it])
-        idx = rng.integers(0, len(self), n)
+        idx = rng.integers(0, len(self) if pool is None else len(pool), n)
+        if pool is not None:
+            idx = np.asarray(pool)[idx]
         jitter = rng.random(n, dtype=np.float32)
         return idx, jitter
 

@@ -61,7 +61,7 @@ from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.occupancy import sample_support
 from ..field.shading_model import ShadingModel
-from ..jit import local_scatter_reductions, upload as upload_array
+from ..jit import aligned, local_scatter_reductions, upload as upload_array
 from ..utils import grid_text, note, progress
 from . import losses
 from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
@@ -126,6 +126,8 @@ class Stage:
     support: object = None
     """Texels that may hold density from the second step on (the carve mask; see
     :func:`step`), or ``None`` when the support set at the stage start stays."""
+    pool: object = None
+    """Indices of the rays a batch is drawn from (:func:`rays_meeting`); ``None``: all."""
     support_sort: bool = True
     """March the rays of a batch in order of their sample count."""
     tv_pairs: object = None
@@ -232,18 +234,20 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
                                      dilate=2 * max(1, layout.shape[0] // shape[0]))
         sigma_texels = sigma_texels | layout.cell_mask(sigma_texels.shape)
     if in_band:  # σ may grow in the band's bricks only (the dense σ is fixed)
-        integrator.set_support(sample_support(sigma_texels))
+        stage_support = sample_support(sigma_texels)
     elif hull is not None and "sigma" in opt.keys():
         carve_np = hull_mask(hull, shape, dilate=2)
         carve = upload_array(carve_np[..., None], mi.TensorXf)
         # σ lives in the carve after the first projection; before it, also where the
         # resampled previous stage left density
-        integrator.set_support(sample_support(carve_np | sigma_texels))
+        stage_support = sample_support(carve_np | sigma_texels)
         support = carve_np
     elif "sigma" not in opt.keys():  # σ fixed: zero wherever its texels are
-        integrator.set_support(sample_support(sigma_texels))
+        stage_support = sample_support(sigma_texels)
     else:  # σ free everywhere
-        integrator.set_support(None)
+        stage_support = None
+    pool = rays_meeting(integrator, rays, stage_support) if cfg.rays_in_support else None
+    integrator.set_support(stage_support)
     model.refresh_shadows(cfg.light_grid_res)
     normal_ref = None
     if "normal" in opt.keys() and cfg.weights.normal_prior > 0:
@@ -262,7 +266,34 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         surface = _surface(params["sigma"][..., 0], data, cfg, R)
     return Stage(index, R, refine, n_it, model, integrator, opt, fixed, carve, normal_ref, cfg,
                  rays, seed, support=support, tv_pairs=pairs, surface=surface, band=band, kind=kind,
-                 density_scale=k_density), params
+                 density_scale=k_density, pool=pool), params
+
+
+def rays_meeting(integrator, rays: Rays, support) -> np.ndarray | None:
+    """Indices of the training rays that can meet density in a stage: those with a lattice
+    sample in ``support`` (the stage's first support, which holds every later one) dilated by a
+    cell, or with a non-zero target alpha; ``None`` when that is every ray.
+
+    Any other ray renders the background with zero opacity at every step, its target is the
+    background, and its loss and gradients are exactly 0: a batch drawn among these rays alone
+    spends every ray on the object or near it.  The dilation makes the test hold for any jitter
+    (samples are at most one voxel apart).  Leaves ``integrator`` with the dilated support.
+    """
+    if support is None:
+        return None
+    integrator.set_support(sample_support(support))
+    keep = np.asarray(rays.alpha > 0)
+    n = len(rays)
+    chunk = 1 << 19
+    with dr.suspend_grad():
+        for i0 in range(0, n, chunk):
+            sl = slice(i0, min(n, i0 + chunk))
+            o = mi.Point3f(*[mi.Float(aligned(rays.o[sl, k])) for k in range(3)])
+            d = mi.Vector3f(*[mi.Float(aligned(rays.d[sl, k])) for k in range(3)])
+            k0, k1 = integrator.sample_range(o, d, dr.full(mi.Float, 0.5, sl.stop - sl.start))
+            keep[sl] |= np.asarray(k1 > k0, bool)
+    return None if keep.all() or not keep.any() else np.flatnonzero(keep)
+
 
 
 def _band_bookkeeping(band, hull, base=None, dilate: int = 4) -> dict:
@@ -310,7 +341,7 @@ def step(st: Stage, it: int) -> tuple[float, float]:
     """
     cfg, w, opt, model = st.cfg, st.cfg.weights, st.opt, st.model
     B = int(cfg.batch_rays)
-    idx, jit = st.rays.draw(st.seed, st.index, it, B)
+    idx, jit = st.rays.draw(st.seed, st.index, it, B, pool=st.pool)
     o, d, target, alpha = st.rays.batch(idx)
     jitter = upload_array(jit)
     if st.fits_sigma and it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
