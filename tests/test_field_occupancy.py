@@ -4,7 +4,7 @@ import pytest
 
 from npr_mi.data.cameras import Camera, look_at
 from npr_mi.field.grid import Field
-from npr_mi.field.occupancy import build_occupancy, occupied_fraction
+from npr_mi.field.occupancy import build_occupancy, occupied_fraction, rays_meeting_cells
 from npr_mi.field.march import camera_rays, march, render_aovs
 
 
@@ -89,3 +89,42 @@ def test_skipping_reduces_the_work_per_ray():
     assert np.all(skip["samples"].numpy() <= full["samples"].numpy())
     assert np.allclose(skip["weight"].numpy(), full["weight"].numpy(), atol=1e-5)
     assert np.allclose(skip["depth"].numpy(), full["depth"].numpy(), atol=1e-4)
+
+
+@pytest.mark.parametrize("factor", [1, 3])
+def test_rays_meeting_cells_never_miss_a_marked_cell_and_stay_near_them(factor):
+    """Against a dense reference (64 samples per cell along each chord): every ray through a marked
+    cell is reported, and no ray further than two coarse cells from every marked cell is."""
+    rng = np.random.default_rng(3)
+    lo, hi = np.array([-0.3, 0.1, -1.0]), np.array([0.9, 0.7, 1.4])  # box and grid not cubic
+    cells = np.zeros((40, 12, 22), bool)
+    for z, y, x in zip(*(rng.integers(0, n - 2, 4) for n in cells.shape)):
+        cells[z:z + 2, y:y + 2, x:x + 2] = True
+    n = 3000
+    o = rng.uniform(lo - 2.0, hi + 2.0, (n, 3))
+    target = rng.uniform(lo - 0.5, hi + 0.5, (n, 3))
+    d = target - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    got = rays_meeting_cells(cells, lo, hi, o, d, factor=factor)
+    # reference: sample each chord in the box densely (~40 samples per cell) and look the cells up
+    from npr_mi.field.grid import ray_box_np
+
+    size = (hi - lo) / np.array(cells.shape[::-1])
+    t0, t1, hit = ray_box_np(lo, hi, o, d)
+    t = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0.0, 1.0, 1500, dtype=np.float32)[None, :]
+    pts = (o[:, None, :] + d[:, None, :] * t[..., None]).astype(np.float32)
+    ijk = np.clip(((pts - lo) / size).astype(int), 0, np.array(cells.shape[::-1]) - 1)
+    through = cells[ijk[..., 2], ijk[..., 1], ijk[..., 0]].any(axis=1) & hit
+    assert through.sum() > 30 and np.all(got[through])  # conservative
+    # rays far from every marked cell are not reported (the test can fail: it is not "all True")
+    centres = lo + (np.argwhere(cells)[:, ::-1] + 0.5) * size
+    rel = centres[None, :, :] - o[:, None, :]
+    along = np.clip(np.sum(rel * d[:, None, :], -1), 0.0, None)
+    dist = np.linalg.norm(rel - along[..., None] * d[:, None, :], axis=-1).min(axis=1)
+    far = dist > (2.0 * factor + 1.0) * np.linalg.norm(size)
+    assert far.sum() > 150 and not got[far].any()
+    assert got.mean() < 0.8
+    assert not rays_meeting_cells(np.zeros((4, 4, 4), bool), lo, hi, o, d).any()
+    with pytest.raises(ValueError, match="cells"):
+        rays_meeting_cells(np.zeros((4, 4), bool), lo, hi, o, d)
+

@@ -18,6 +18,8 @@ so with and without skipping it reads σ at the same points.
 """
 from __future__ import annotations
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 from scipy import ndimage
 
@@ -117,3 +119,79 @@ def sample_support(texels: np.ndarray) -> np.ndarray:
     if not m.any():
         return m
     return ndimage.binary_dilation(m, structure=np.ones((3, 3, 3), bool))
+
+
+def rays_meeting_cells(cells: np.ndarray, bbox_min, bbox_max, o: np.ndarray, d: np.ndarray,
+                       factor: int = 4) -> np.ndarray:
+    """Which rays pass through a marked cell of a grid that tiles the box (conservative).
+
+    The mask is max-pooled by ``factor`` (as :func:`build_occupancy`) and dilated by one coarse
+    cell, then each ray is sampled every coarse cell along its chord (one Dr.Jit kernel for any
+    grid, stopping at the first hit): a ray through a marked cell has a sample within half a
+    coarse cell of it, so it is never missed; a ray reported as meeting may pass up to two coarse
+    cells off the marked ones.
+
+    Parameters
+    ----------
+    cells : (Z, Y, X) bool array
+        Marked cells.
+    bbox_min, bbox_max : (3,) array
+        The box the cells tile.
+    o, d : (N, 3) float arrays
+        Ray origins and directions.
+    factor : int
+        Cells per coarse cell along each axis (>= 1).
+
+    Returns
+    -------
+    (N,) bool array
+    """
+    from ..jit import aligned
+    from .grid import ray_box
+
+    m = np.asarray(cells)
+    if m.ndim != 3 or 0 in m.shape:
+        raise ValueError(f"cells: expected a non-empty (Z, Y, X) grid, got shape {m.shape}")
+    if int(factor) < 1:
+        raise ValueError(f"factor: must be >= 1, got {factor}")
+    o, d = np.asarray(o, np.float32).reshape(-1, 3), np.asarray(d, np.float32).reshape(-1, 3)
+    if len(o) != len(d):
+        raise ValueError(f"o, d: expected the same number of rays, got {len(o)} and {len(d)}")
+    m = m.astype(bool)
+    if not m.any() or len(o) == 0:
+        return np.zeros(len(o), bool)
+    for axis in range(3):
+        m = _pool_axis(m, axis, int(factor))
+    m = ndimage.binary_dilation(m, structure=np.ones((3, 3, 3), bool))
+    lo = np.asarray(bbox_min, np.float64).reshape(3)
+    ext = np.asarray(bbox_max, np.float64).reshape(3) - lo
+    scale = np.array(m.shape[::-1], np.float64) / ext
+    step = float(np.min(ext / np.array(m.shape[::-1], np.float64)))
+    O = mi.Point3f(*[mi.Float(aligned(o[:, k])) for k in range(3)])
+    D = mi.Vector3f(*[mi.Float(aligned(d[:, k])) for k in range(3)])
+    t0, t1, hit = ray_box(lo, lo + ext, O, D)
+    with dr.suspend_grad():
+        met = _march_cells(mi.Bool(aligned(m.ravel())), m.shape, lo, scale, step, O, D, t0, t1, hit)
+        return np.array(met, bool)
+
+
+@dr.syntax
+def _march_cells(grid, shape, lo, scale, step, o, d, t0, t1, hit):
+    # the grid's shape, scale and step as opaque values: one kernel for every grid
+    s = mi.Vector3f(*(dr.opaque(mi.Float, float(v)) for v in scale))
+    p0 = mi.Vector3f(*(dr.opaque(mi.Float, float(v)) for v in lo))
+    Z, Y, X = (dr.opaque(mi.UInt32, int(v)) for v in shape)
+    zmax, ymax, xmax = (dr.opaque(mi.Float, float(v - 1)) for v in shape)
+    h = dr.opaque(mi.Float, step)
+    t = t0 + 0.5 * h
+    met = mi.Bool(False)
+    act = mi.Bool(hit)
+    while act:
+        c = (dr.fma(d, t, o) - p0) * s
+        ix = mi.UInt32(dr.clip(dr.floor(c.x), 0.0, xmax))
+        iy = mi.UInt32(dr.clip(dr.floor(c.y), 0.0, ymax))
+        iz = mi.UInt32(dr.clip(dr.floor(c.z), 0.0, zmax))
+        met |= dr.gather(mi.Bool, grid, (iz * Y + iy) * X + ix, act)
+        t += h
+        act &= ~met & (t < t1 + 0.5 * h)
+    return met

@@ -186,6 +186,8 @@ class Rays:
         self.alpha = np.concatenate(a_).astype(np.float32)
         if len(self.o) == 0:
             raise ValueError("dataset: no training ray hits the bounding box")
+        #: The last stage's ray pool and the support it was made for (see ``fit.loop.rays_meeting``).
+        self.pool_cache: dict = {}
 
     def __len__(self):
         return len(self.o)

@@ -46,6 +46,7 @@ within a tolerance (about 1e-3 relative on the grids of the tests).
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import time
@@ -59,9 +60,9 @@ import numpy as np
 from ..field.band import consolidate
 from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
-from ..field.occupancy import sample_support
+from ..field.occupancy import rays_meeting_cells, sample_support
 from ..field.shading_model import ShadingModel
-from ..jit import aligned, local_scatter_reductions, upload as upload_array
+from ..jit import local_scatter_reductions, upload as upload_array
 from ..utils import grid_text, note, progress
 from . import losses
 from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
@@ -246,8 +247,16 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         stage_support = sample_support(sigma_texels)
     else:  # σ free everywhere
         stage_support = None
-    pool = rays_meeting(integrator, rays, stage_support) if cfg.rays_in_support else None
     integrator.set_support(stage_support)
+    pool = None
+    if cfg.rays_in_support and stage_support is not None:
+        # the support from the second step on: σ outside the carve is projected to 0 by the first
+        # step, so a ray that meets only there changes nothing the fit keeps
+        m = stage_support if support is None else sample_support(support)
+        key = (m.shape, hashlib.sha1(np.packbits(m).tobytes()).hexdigest())
+        if rays.pool_cache.get("key") != key:  # the refinement shares the band stage's support
+            rays.pool_cache = {"key": key, "pool": rays_meeting(rays, m, data.bbox_min, data.bbox_max)}
+        pool = rays.pool_cache["pool"]
     model.refresh_shadows(cfg.light_grid_res)
     normal_ref = None
     if "normal" in opt.keys() and cfg.weights.normal_prior > 0:
@@ -269,29 +278,20 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
                  density_scale=k_density, pool=pool), params
 
 
-def rays_meeting(integrator, rays: Rays, support) -> np.ndarray | None:
-    """Indices of the training rays that can meet density in a stage: those with a lattice
-    sample in ``support`` (the stage's first support, which holds every later one) dilated by a
-    cell, or with a non-zero target alpha; ``None`` when that is every ray.
+def rays_meeting(rays: Rays, support, bbox_min, bbox_max) -> np.ndarray | None:
+    """Indices of the training rays that can meet density in a stage: those through a cell of
+    ``support`` (cells outside of which σ is zero from the stage's second step on; tested
+    conservatively by :func:`~npr_mi.field.occupancy.rays_meeting_cells`), or with a non-zero
+    target alpha; ``None`` when that is every ray.
 
-    Any other ray renders the background with zero opacity at every step, its target is the
-    background, and its loss and gradients are exactly 0: a batch drawn among these rays alone
-    spends every ray on the object or near it.  The dilation makes the test hold for any jitter
-    (samples are at most one voxel apart).  Leaves ``integrator`` with the dilated support.
+    Any other ray meets no density from the second step on (at the first, only density that
+    step's projection sets to 0), and its target is the background: its loss and gradients change
+    nothing the fit keeps, and a batch drawn among the other rays alone spends every ray on the
+    object or near it.
     """
     if support is None:
         return None
-    integrator.set_support(sample_support(support))
-    keep = np.asarray(rays.alpha > 0)
-    n = len(rays)
-    chunk = 1 << 19
-    with dr.suspend_grad():
-        for i0 in range(0, n, chunk):
-            sl = slice(i0, min(n, i0 + chunk))
-            o = mi.Point3f(*[mi.Float(aligned(rays.o[sl, k])) for k in range(3)])
-            d = mi.Vector3f(*[mi.Float(aligned(rays.d[sl, k])) for k in range(3)])
-            k0, k1 = integrator.sample_range(o, d, dr.full(mi.Float, 0.5, sl.stop - sl.start))
-            keep[sl] |= np.asarray(k1 > k0, bool)
+    keep = np.asarray(rays.alpha > 0) | rays_meeting_cells(support, bbox_min, bbox_max, rays.o, rays.d, factor=1)
     return None if keep.all() or not keep.any() else np.flatnonzero(keep)
 
 
