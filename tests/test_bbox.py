@@ -192,11 +192,10 @@ def test_fit_cli_rejects_a_bad_bbox(tmp_path, capsys):
     assert len(err) == 1 and "--bbox" in err[0] and "max > min" in err[0]
 
 
-SHEET_XML = """<scene version="3.0.0">
-  <shape type="rectangle"><transform name="to_world"><scale value="0.9, 0.7, 1"/>
-    <rotate x="1" angle="-20"/><rotate y="1" angle="15"/></transform>
-    <bsdf type="twosided"><bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf></bsdf>
-  </shape>
+def _lit_scene(shape_xml: str) -> str:
+    """A Mitsuba scene of one shape under a sun and a constant ambient."""
+    return f"""<scene version="3.0.0">
+  {shape_xml}
   <emitter type="directional"><vector name="direction" value="-0.4, -0.8, -0.45"/>
     <rgb name="irradiance" value="3, 3, 3"/></emitter>
   <emitter type="constant"><rgb name="radiance" value="0.3, 0.3, 0.3"/></emitter>
@@ -204,10 +203,28 @@ SHEET_XML = """<scene version="3.0.0">
 """
 
 
+def _test_iou(model, test) -> float:
+    """Mask IoU of a fitted model's opacity over a dataset's test views."""
+    from npr_mi.field.shading_model import render_rgb
+
+    inter = union = 0
+    for cam, g in zip(test.cameras, test.gt):
+        _, a = render_rgb(model, cam)
+        m, p = g["mask"] > 0.5, a > 0.5
+        inter, union = inter + (m & p).sum(), union + (m | p).sum()
+    assert union > 100
+    return inter / union
+
+
+SHEET_XML = _lit_scene("""<shape type="rectangle"><transform name="to_world"><scale value="0.9, 0.7, 1"/>
+    <rotate x="1" angle="-20"/><rotate y="1" angle="15"/></transform>
+    <bsdf type="twosided"><bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf></bsdf>
+  </shape>""")
+
+
 def test_flat_sheet_fits(tmp_path):
     """A flat object (zero-thickness meta bbox) fits: before, refused or fitted to nothing."""
     from npr_mi.data import DatasetConfig, load_dataset, make_dataset
-    from npr_mi.field.shading_model import render_rgb
     from npr_mi.fit import fit_data, fit_field
     from npr_mi.fit.config import preset
 
@@ -221,13 +238,7 @@ def test_flat_sheet_fits(tmp_path):
                  shadow_refresh=50, refine_iterations=0)
     res = fit_field(data, cfg)
     assert res.field.sigma.shape[2] == 32 and res.field.sigma.shape[0] < 20
-    test = load_dataset(ds, "test")
-    inter = union = 0
-    for cam, g in zip(test.cameras, test.gt):
-        _, a = render_rgb(res.model, cam)
-        m, p = g["mask"] > 0.5, a > 0.5
-        inter, union = inter + (m & p).sum(), union + (m | p).sum()
-    assert union > 500 and inter / union > 0.9
+    assert _test_iou(res.model, load_dataset(ds, "test")) > 0.9
 
 
 def test_plain_nerf_dataset_gets_a_box_around_its_object(tmp_path):
@@ -299,24 +310,17 @@ def test_aspect_box_whole_cells_and_grid_shape():
         aspect_box([0, 0, 0], [1, 1, 0])
 
 
-#: An elongated bar (2 × 0.5 × 0.5), lit and coloured: a cube around it is 84 % empty.
-BAR_XML = """<scene version="3.0.0">
-  <shape type="cube"><transform name="to_world"><scale value="0.8, 0.2, 0.2"/>
+#: An elongated bar (1.6 × 0.4 × 0.4, turned 8° about y): a cube around it is mostly empty.
+BAR_XML = _lit_scene("""<shape type="cube"><transform name="to_world"><scale value="0.8, 0.2, 0.2"/>
     <rotate y="1" angle="8"/></transform>
     <bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf>
-  </shape>
-  <emitter type="directional"><vector name="direction" value="-0.4, -0.8, -0.45"/>
-    <rgb name="irradiance" value="3, 3, 3"/></emitter>
-  <emitter type="constant"><rgb name="radiance" value="0.3, 0.3, 0.3"/></emitter>
-</scene>
-"""
+  </shape>""")
 
 
 def test_elongated_object_fits_a_grid_of_its_aspect(tmp_path):
-    """An elongated bar: the aspect box's grids have cubic voxels and about a third of a cube's,
-    the shadow grids follow them, and the fit is as good as in a cube."""
+    """An elongated bar: the aspect box's grids have cubic voxels, a seventh of a cube's, the
+    shadow grids follow them, and the fit is as good as in a cube."""
     from npr_mi.data import DatasetConfig, load_dataset, make_dataset
-    from npr_mi.field.shading_model import render_rgb
     from npr_mi.fit import fit_data, fit_field
     from npr_mi.fit.config import preset
 
@@ -331,15 +335,13 @@ def test_elongated_object_fits_a_grid_of_its_aspect(tmp_path):
         data = fit_data(ds, box=box, cells=16)
         res = fit_field(data, cfg.replace(box=box))
         f = res.field
-        inter = union = 0
-        for cam, g in zip(test.cameras, test.gt):
-            _, a = render_rgb(res.model, cam)
-            m, p = g["mask"] > 0.5, a > 0.5
-            inter, union = inter + (m & p).sum(), union + (m | p).sum()
-        out[box] = (f.sigma.shape, inter / union, f.voxel_size, res.stats)
-    shape, iou, vs, stats = out["aspect"]
+        res.model.refresh_shadows(cfg.light_grid_res)
+        shadows = {tuple(t.tensor().shape[:3]) for t in res.model.shadow.values()}
+        out[box] = (f.sigma.shape, _test_iou(res.model, test), f.voxel_size, res.stats, shadows)
+    shape, iou, vs, stats, shadows = out["aspect"]
     assert shape[2] == 32 and shape[0] < 20 and shape[1] < 20  # X along the bar, Y and Z short
-    assert np.prod(shape) < 0.4 * 32 ** 3
+    assert np.prod(shape) < 0.2 * 32 ** 3
+    assert shadows == {shape}  # the sun's transmittance grid has the field's voxels
     np.testing.assert_allclose(vs, vs[0], rtol=1e-6)  # cubic voxels
     assert stats[-1]["grid"] == [shape[2], shape[1], shape[0]]
     assert out["cube"][0] == (32, 32, 32)

@@ -291,9 +291,9 @@ def rays_meeting(rays: Rays, support, bbox_min, bbox_max) -> np.ndarray | None:
     """
     if support is None:
         return None
-    keep = np.asarray(rays.alpha > 0) | rays_meeting_cells(support, bbox_min, bbox_max, rays.o, rays.d, factor=1)
+    keep = np.asarray(rays.alpha > 0)
+    keep |= rays_meeting_cells(support, bbox_min, bbox_max, rays.o, rays.d, factor=1)
     return None if keep.all() or not keep.any() else np.flatnonzero(keep)
-
 
 
 def _band_bookkeeping(band, hull, base=None, dilate: int = 4) -> dict:
