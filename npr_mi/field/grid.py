@@ -97,6 +97,14 @@ def grid_shape(bbox_min, bbox_max, res: int, min_voxels: int = 2) -> tuple[int, 
     return (n[2], n[1], n[0])
 
 
+def as_shape(res) -> tuple[int, int, int]:
+    """(Z, Y, X) of ``res``: an int (a cube of ``res``³ voxels) or a (Z, Y, X) shape."""
+    shape = (int(res),) * 3 if np.ndim(res) == 0 else tuple(int(n) for n in res)
+    if len(shape) != 3 or min(shape) < 1:
+        raise ValueError(f"res: expected an int or a (Z, Y, X) shape of sizes >= 1, got {res}")
+    return shape
+
+
 def sanitize_sigma(sigma: np.ndarray) -> np.ndarray:
     """σ with NaN and negatives set to 0 and values clamped to ``[0, SIGMA_MAX]`` (float32)."""
     s = np.nan_to_num(np.asarray(sigma, dtype=np.float32), nan=0.0, posinf=SIGMA_MAX, neginf=0.0)

@@ -9,21 +9,14 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from ..field.grid import as_shape
 from ..field.units import REFERENCE_SIDE, density_scale  # noqa: F401  (the fit's density units)
-
-
-def _shape(res) -> tuple[int, int, int]:
-    """(Z, Y, X) of ``res``: an int (a cube of ``res``³ voxels) or a (Z, Y, X) shape."""
-    shape = (int(res),) * 3 if np.ndim(res) == 0 else tuple(int(n) for n in res)
-    if len(shape) != 3 or min(shape) < 1:
-        raise ValueError(f"res: expected an int or a (Z, Y, X) shape of sizes >= 1, got {res}")
-    return shape
 
 
 def _centers(bbox_min, bbox_max, shape) -> np.ndarray:
     lo = np.asarray(bbox_min, np.float64)
     ext = np.asarray(bbox_max, np.float64) - lo
-    nz, ny, nx = _shape(shape)
+    nz, ny, nx = as_shape(shape)
     ax = [lo[a] + (np.arange(n) + 0.5) / n * ext[a] for a, n in enumerate((nx, ny, nz))]
     zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
     return np.stack([xx, yy, zz], axis=-1)
@@ -74,7 +67,7 @@ def visual_hull(cameras, masks, bbox_min, bbox_max, res, threshold: float = 0.5,
     """
     from npr_mi.data.bbox import MaskViews, carve_votes
 
-    shape = _shape(res)
+    shape = as_shape(res)
     if supersample < 1:
         raise ValueError(f"supersample: must be >= 1, got {supersample}")
     if not 0.0 <= threshold < 1.0:
@@ -147,7 +140,7 @@ def hull_mask(hull: np.ndarray, res, dilate: int = 1) -> np.ndarray:
     h = np.asarray(hull, np.float32)
     if h.ndim != 3:
         raise ValueError(f"hull: expected a (Z, Y, X) grid, got shape {h.shape}")
-    shape = _shape(res)
+    shape = as_shape(res)
     if dilate < 0:
         raise ValueError(f"dilate: must be >= 0, got {dilate}")
     m = (h > 1e-3).astype(np.float32)

@@ -11,7 +11,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..field.grid import Field, grid_shape
+from ..field.grid import Field, as_shape, grid_shape
 from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.occupancy import build_occupancy
 from ..field.sh import constant_radiance_coeffs
@@ -139,7 +139,7 @@ def estimate_lights(data: FitData, sigma: np.ndarray, degree: int, sun: bool, vi
 def upsample(params: dict, shape) -> dict:
     """Grids of ``params`` resampled (trilinear, clamped borders) to ``shape`` ((Z, Y, X), or an
     int for a cube); vectors and the band's arrays unchanged."""
-    shape = (int(shape),) * 3 if np.ndim(shape) == 0 else tuple(int(n) for n in shape)
+    shape = as_shape(shape)
     out = {}
     for k, v in params.items():
         if v.ndim == 4 and v.shape[:3] != shape and not k.startswith("band_"):
