@@ -423,7 +423,8 @@ _PURPOSE = {
     "fine": "the same as default, whose last stages refine σ on a 256³ lattice stored only around "
             "the surface (the sparse band); the name is kept for scripts that ask for the band by it",
     "dense": "as default without the sparse band: 128³ grids only, about 0.6× the fit time and memory "
-             "on spot, test PSNR 0.25–0.45 dB lower and normals up to 0.65° worse on the tuning scenes",
+             "on spot, test PSNR 0.25–0.45 dB lower and normals up to 0.65° worse on spot, fandisk, primitives "
+             "and cow",
 }
 
 
