@@ -507,10 +507,10 @@ def aspect_box(bbox_min, bbox_max, margin: float = 0.06, cells: int = 32) -> tup
 
 
 def fit_bbox(cameras, masks, hint=None, override=None, resolution: int = 128,
-             cube_margin: float = 0.06, report: bool = True, aspect: bool = False,
+             margin: float = 0.06, report: bool = True, aspect: bool = False,
              cells: int = 32) -> tuple[np.ndarray, np.ndarray]:
     """The box of a fitted field: ``override`` (``--bbox``) as it is; else a box around
-    :func:`select_bbox`'s object box, padded by ``cube_margin`` × its largest extent: a cube,
+    :func:`select_bbox`'s object box, padded by ``margin`` × its largest extent: a cube,
     or with ``aspect`` a box of the object's aspect in whole cells of ``side / cells``
     (:func:`aspect_box`), whose grids then spend no voxels on empty axes.
 
@@ -530,10 +530,10 @@ def fit_bbox(cameras, masks, hint=None, override=None, resolution: int = 128,
                                           resolution=resolution)
     if source != "--bbox":
         if aspect:
-            lo, hi = aspect_box(lo, hi, cube_margin, cells)
+            lo, hi = aspect_box(lo, hi, margin, cells)
         else:
             c = 0.5 * (lo + hi)
-            h = 0.5 * float(np.max(hi - lo)) * (1.0 + cube_margin)
+            h = 0.5 * float(np.max(hi - lo)) * (1.0 + margin)
             lo, hi = c - h, c + h
     if report and not quiet():
         if warning:

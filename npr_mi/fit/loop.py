@@ -125,8 +125,9 @@ class Stage:
     rays: Rays
     seed: int
     support: object = None
-    """Texels that may hold density from the second step on (the carve mask; see
-    :func:`step`), or ``None`` when the support set at the stage start stays."""
+    """Cells where σ may be non-zero from the second step on (the carve mask's
+    :func:`~npr_mi.field.occupancy.sample_support`; see :func:`step`), or ``None`` when the
+    support set at the stage start stays."""
     pool: object = None
     """Indices of the rays a batch is drawn from (:func:`rays_meeting`); ``None``: all."""
     support_sort: bool = True
@@ -242,7 +243,7 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         # σ lives in the carve after the first projection; before it, also where the
         # resampled previous stage left density
         stage_support = sample_support(carve_np | sigma_texels)
-        support = carve_np
+        support = sample_support(carve_np)
     elif "sigma" not in opt.keys():  # σ fixed: zero wherever its texels are
         stage_support = sample_support(sigma_texels)
     else:  # σ free everywhere
@@ -252,7 +253,7 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     if cfg.rays_in_support and stage_support is not None:
         # the support from the second step on: σ outside the carve is projected to 0 by the first
         # step, so a ray that meets only there changes nothing the fit keeps
-        m = stage_support if support is None else sample_support(support)
+        m = stage_support if support is None else support
         key = (m.shape, hashlib.sha1(np.packbits(m).tobytes()).hexdigest())
         if rays.pool_cache.get("key") != key:  # the refinement shares the band stage's support
             rays.pool_cache = {"key": key, "pool": rays_meeting(rays, m, data.bbox_min, data.bbox_max)}
@@ -347,7 +348,7 @@ def step(st: Stage, it: int) -> tuple[float, float]:
     if st.fits_sigma and it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
         model.refresh_shadows(cfg.light_grid_res)
     if it == 1 and st.support is not None:  # σ projected into the carve by step 0
-        st.integrator.set_support(sample_support(st.support))
+        st.integrator.set_support(st.support)
     # primal march over the samples that can hold density, then the loss on the ray
     # values and its adjoints δL, δA
     with dr.suspend_grad():
