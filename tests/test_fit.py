@@ -500,6 +500,16 @@ def test_saturated_occupancy_normals_ignore_density_inside():
     assert np.all(empty == 0.0)  # no gradient: zero entries (renderers fall back to −d)
 
 
+def _assert_same_directions(a, b, max_deg):
+    """The same normal grid up to ``max_deg``: zero entries agree, the rest point alike."""
+    na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+    np.testing.assert_array_equal(na > 0.5, nb > 0.5)
+    on = na > 0.5
+    cos = np.sum(a[on] * b[on], axis=-1) / (na[on] * nb[on])
+    worst = np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0)))
+    assert worst < max_deg, worst
+
+
 def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, tmp_path):
     cfg = _tiny(refine_iterations=4)
     ck = tmp_path / "r.ckpt.npz"
@@ -519,6 +529,9 @@ def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, t
     # uninterrupted run: the same field
     full = fit_field(sphere_data, cfg, seed=2)
     for k, v in full.params.items():
+        if k == "normal":  # unit vectors derived from σ: compare directions (float atomics jitter σ)
+            _assert_same_directions(res.params[k], v, max_deg=0.5)
+            continue
         np.testing.assert_allclose(res.params[k], v, rtol=1e-3, atol=1e-3 * max(1.0, np.abs(v).max()),
                                    err_msg=k)
     # a learned grid (TensoIR-style) moves, stays finite, and is what the field stores
