@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from npr_mi.data import sphere_cameras
-from npr_mi.data.bbox import (MaskViews, aspect_box, carve_votes, estimate_bbox, fit_bbox, mask_outside_box,
+from npr_mi.data.bbox import (MaskViews, aspect_box, cube_box, carve_votes, estimate_bbox, fit_bbox, mask_outside_box,
                               pad_bbox, parse_bbox, select_bbox)
 from npr_mi.data.groundtruth import render_gt
 from npr_mi.fit.hull import hull_density, hull_mask, visual_hull
@@ -308,6 +308,11 @@ def test_aspect_box_whole_cells_and_grid_shape():
         grid_shape([0, 0, 0], [1, 1, 1], 0)
     with pytest.raises(ValueError, match="bbox"):
         aspect_box([0, 0, 0], [1, 1, 0])
+    clo, chi = cube_box(lo0, hi0, margin=0.06)  # the cube of the baseline presets: same centre
+    np.testing.assert_allclose(chi - clo, [side] * 3)
+    np.testing.assert_allclose(0.5 * (clo + chi), [0.3, -0.2, 0.25], atol=1e-12)
+    with pytest.raises(ValueError, match="bbox"):
+        cube_box([0, 0, 0], [1, np.nan, 1])
 
 
 #: An elongated bar (1.6 × 0.4 × 0.4, turned 8° about y): a cube around it is mostly empty.

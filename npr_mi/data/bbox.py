@@ -485,6 +485,16 @@ def fmt_box(lo, hi) -> str:
     return f"{f(lo)} .. {f(hi)}"
 
 
+def cube_box(bbox_min, bbox_max, margin: float = 0.06) -> tuple[np.ndarray, np.ndarray]:
+    """The cube around ``bbox`` with the centre of ``bbox``: its side is the largest side × (1 + ``margin``)."""
+    lo, hi = (np.asarray(x, np.float64).reshape(3) for x in (bbox_min, bbox_max))
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        raise ValueError(f"bbox: expected [[min xyz], [max xyz]] with max > min, got {[lo.tolist(), hi.tolist()]}")
+    c = 0.5 * (lo + hi)
+    h = 0.5 * float(np.max(hi - lo)) * (1.0 + margin)
+    return c - h, c + h
+
+
 def aspect_box(bbox_min, bbox_max, margin: float = 0.06, cells: int = 32) -> tuple[np.ndarray, np.ndarray]:
     """A box around ``bbox`` that follows its aspect, for grids of cubic voxels.
 
@@ -529,12 +539,7 @@ def fit_bbox(cameras, masks, hint=None, override=None, resolution: int = 128,
     lo, hi, source, warning = select_bbox(cameras, masks, override=override, hint=hint,
                                           resolution=resolution)
     if source != "--bbox":
-        if aspect:
-            lo, hi = aspect_box(lo, hi, margin, cells)
-        else:
-            c = 0.5 * (lo + hi)
-            h = 0.5 * float(np.max(hi - lo)) * (1.0 + margin)
-            lo, hi = c - h, c + h
+        lo, hi = aspect_box(lo, hi, margin, cells) if aspect else cube_box(lo, hi, margin)
     if report and not quiet():
         if warning:
             print(f"npr-mi: warning: {warning}", file=sys.stderr)

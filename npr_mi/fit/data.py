@@ -17,6 +17,7 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
+from ..data.bbox import cube_box
 from ..field.grid import ray_box_np
 from ..field.shading_model import normalize_lights
 from ..jit import aligned
@@ -147,11 +148,7 @@ def field_box(bbox=None, margin: float = 0.06):
     if bbox is None:
         bbox = ([-1.0] * 3, [1.0] * 3)
     b = np.asarray(bbox, np.float64).reshape(2, 3)
-    if not np.all(np.isfinite(b)) or not np.all(b[1] > b[0]):
-        raise ValueError(f"bbox: expected [[min xyz], [max xyz]] with max > min, got {b.tolist()}")
-    c = 0.5 * (b[0] + b[1])
-    h = 0.5 * float(np.max(b[1] - b[0])) * (1.0 + margin)
-    return c - h, c + h
+    return cube_box(b[0], b[1], margin)
 
 
 class Rays:
