@@ -150,7 +150,7 @@ def _fits(a) -> int:
         fit, scene, ds = rest.split(":")
         field = load_field(fit)
         cams = load_dataset(ds, "test").cameras[:a.views]
-        grid = field.band.shape[0] if field.band is not None else field.resolution[0]
+        grid = max(field.band.shape if field.band is not None else field.resolution)  # along the largest side
         r = run(scene, grid, cams, field=field)
         r["fit"] = fit
         res["runs"][name] = r
