@@ -168,7 +168,12 @@ def install_hooks(loop, prof: Profiler, attribute: bool, record: dict, on_stage_
         cur["st"] = st
         if attribute:
             _wrap_stage(st)
+        from npr_mi.utils import grid_text
+
+        shape = tuple(params["sigma"].shape)[2::-1]  # (X, Y, Z) voxels of the dense grids
+        label = grid_text(st.resolution, shape) + ("" if st.kind == "grid" else " " + st.kind)
         record["stages"].append({"index": st.index, "resolution": st.resolution, "refine": st.refine,
+                                 "kind": st.kind, "label": label,
                                  "iterations": st.iterations, "setup": dict(prof.acc["setup"]),
                                  "setup_refresh": dict(prof.acc["refresh"]), "steps": [], "stage_obj": st})
         prof.reset()
@@ -581,7 +586,7 @@ def main(argv=None):
         steps = sa["steps"]
         per = _sum_steps(steps)
         n_full = full_iters[si] if si < len(full_iters) else sa["iterations"]
-        row = {"stage": sa["index"], "resolution": sa["resolution"], "refine": sa["refine"],
+        row = {"stage": sa["index"], "resolution": sa["resolution"], "refine": sa["refine"], "label": sa["label"],
                "steps_profiled": len(steps), "iterations_full": n_full}
         ph = {k: per[k] for k in PHASES if k != "setup"}
         exec_ = {k: v["exec"] for k, v in ph.items()}
@@ -641,7 +646,7 @@ def main(argv=None):
         parts = {k: a[k] * n for k in ("forward", "backward", "loss", "update", "tv", "python")}
         parts["refresh"] = row["refreshes_full"] * row["refresh_s_each"]
         parts["compile"] = comp
-        proj.append({"stage": row["stage"], "resolution": row["resolution"], "iterations": n,
+        proj.append({"stage": row["stage"], "resolution": row["resolution"], "label": row["label"], "iterations": n,
                      "seconds": setup + first + (n - 1) * step + extra_ref, "parts_s": parts})
 
     micro, ratio = None, None
@@ -696,7 +701,7 @@ def print_table(out):
         pl = r.get("plain", {})
         ms = lambda x: f"{1e3 * x:.1f}"  # noqa: E731
         oh = p["outside_hull_fraction"]
-        print(f"| {r['stage']}{' (refine)' if r['refine'] else ''} | {r['resolution']}³ "
+        print(f"| {r['stage']} | {r.get('label', str(r['resolution']) + '³')} "
               f"| {ms(pl['step_wall_median_s']) if pl else '-'} | {ms(a['wall'])} | {ms(a['forward'])} "
               f"| {ms(a['backward'])} | {ms(a['loss'])} | {ms(a['update'])} | {ms(a['tv'])} | {ms(a['refresh'])} "
               f"| {ms(a['python'])} | {pl.get('launches_per_step', r['launches_per_step_attributed']):.0f} "
@@ -711,7 +716,7 @@ def print_table(out):
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for p in out["projection_full_schedule"]:
         q = p["parts_s"]
-        print(f"| {p['stage']} | {p['resolution']}³ | {p['iterations']} | {p['seconds']:.1f} | {q['compile']:.1f} "
+        print(f"| {p['stage']} | {p.get('label', str(p['resolution']) + '³')} | {p['iterations']} | {p['seconds']:.1f} | {q['compile']:.1f} "
               f"| {q['forward']:.1f} | {q['backward']:.1f} | {q['loss']:.1f} | {q['update']:.1f} | {q['tv']:.1f} "
               f"| {q['refresh']:.1f} | {q['python']:.1f} |")
     T = out["projected_full_fit_s"]
