@@ -12,6 +12,8 @@ strokes, compositing, and the rest (Python glue, host↔device copies).
 Also measured: the kernels compiled by a parameter change (Gooch parameters, crease angle, line
 widths) and by a camera change (expected: none), the pixel differences of the two paths, and
 silhouette / crease P/R/F at 1.5 px against the dataset's ground-truth lines for both paths.
+The *live* rows are a viewer's coarser frame: scan slices and AOV march segments one voxel long
+(``ScanConfig.step``, ``FrameRenderer(step=...)``; default half a voxel), timed and scored the same way.
 
 Usage::
 
@@ -131,7 +133,10 @@ def timings(field, cams, res_list, reps, lines, live=None):
         rec["ratio_wall"] = rec["old"]["total"]["wall_ms"] / rec["new"]["total"]["wall_ms"]
         rec["ratio_cpu"] = rec["old"]["total"]["cpu_ms"] / rec["new"]["total"]["cpu_ms"]
         if live is not None:  # the coarser live variant, timed the same way
-            rows_live = [cur.run(lambda: fr.render(cam, "gooch", lines=live)) for cam in views[:reps]]
+            live_lines, live_step = live
+            fr_live = FrameRenderer(field, step=live_step)
+            fr_live.render(views[-1], "gooch", lines=live_lines)  # warm-up
+            rows_live = [cur.run(lambda: fr_live.render(cam, "gooch", lines=live_lines)) for cam in views[:reps]]
             rec["live"] = {p: {"wall_ms": float(np.median([r.get(p, (0, 0))[0] for r in rows_live]) * 1e3),
                                "cpu_ms": float(np.median([r.get(p, (0, 0))[1] for r in rows_live]) * 1e3)}
                            for p in PARTS + ("other", "total")}
@@ -167,7 +172,8 @@ def accuracy(field, ds, views, lines, live=None):
     bl = sys.modules["npr_frame_base.edges.lines"]
     bm = load_baseline().march
     n = min(views, len(ds))
-    prf = {k: [] for k in ("new_silhouette", "old_silhouette", "new_crease", "old_crease", "live_silhouette")}
+    prf = {k: [] for k in ("new_silhouette", "old_silhouette", "new_crease", "old_crease", "live_silhouette",
+                           "live_crease")}
     diff = {"silhouette": 0, "crease": 0}
     total = {"silhouette": 0, "crease": 0}
     for i in range(n):
@@ -177,9 +183,12 @@ def accuracy(field, ds, views, lines, live=None):
         new = lines_for_view(field, cam, lines.edges, lines.creases, aovs=a_new)
         old = bl.lines_for_view(field, cam, lines.edges, lines.creases, aovs=a_old)
         if live is not None:
-            fast = lines_for_view(field, cam, live.edges, live.creases, aovs=a_new,
-                                  scan_config=ScanConfig(**live.scan))
+            live_lines, live_step = live
+            a_live = render_aovs(field, cam, aovs=("depth", "opacity"), step=live_step)
+            fast = lines_for_view(field, cam, live_lines.edges, live_lines.creases, aovs=a_live,
+                                  scan_config=ScanConfig(**live_lines.scan))
             prf["live_silhouette"].append(line_prf(fast["silhouette_lines"], gt["silhouette"], tol=TOL))
+            prf["live_crease"].append(line_prf(fast["crease_lines"], gt["crease"], tol=TOL))
         for kind, key in (("silhouette", "silhouette_lines"), ("crease", "crease_lines")):
             prf[f"new_{kind}"].append(line_prf(new[key], gt[kind], tol=TOL))
             prf[f"old_{kind}"].append(line_prf(old[key], gt[kind], tol=TOL))
@@ -222,8 +231,10 @@ def print_summary(res):
                   f"now P {n['precision']:.3f} R {n['recall']:.3f} F {n['F']:.3f}; "
                   f"line pixels differing {a['line_pixels_differing'][k]} of {a['line_pixels_before'][k]}")
         if "live_silhouette" in a:
-            v = a["live_silhouette"]
-            print(f"- silhouette, live: P {v['precision']:.3f} R {v['recall']:.3f} F {v['F']:.3f}")
+            for k in ("silhouette", "crease"):
+                v = a.get(f"live_{k}")
+                if v:
+                    print(f"- {k}, live: P {v['precision']:.3f} R {v['recall']:.3f} F {v['F']:.3f}")
 
 
 def main(argv=None):
@@ -243,13 +254,13 @@ def main(argv=None):
     field = load_field(args.fit)
     ds = load_dataset(args.dataset, "test", gt=args.views > 0, require_masks=False)
     lines = LinesConfig(edges="scan-opacity", creases="volume").validate()
-    # a viewer's faster variant: scan slices one voxel apart (default: half a voxel)
-    live = LinesConfig(edges="scan-opacity", creases="volume",
-                       scan={"step": float(np.min(field.voxel_size))}).validate()
+    # a viewer's faster variant: scan slices and AOV march segments one voxel long (default: half a voxel)
+    vs = float(np.min(field.voxel_size))
+    live = (LinesConfig(edges="scan-opacity", creases="volume", scan={"step": vs}).validate(), vs)
     frames, comp = timings(field, ds.cameras, res_list, max(int(args.reps), 1), lines, live)
     acc = accuracy(field, ds, args.views, lines, live) if args.views > 0 else {}
     result = {"fit": str(args.fit), "dataset": str(args.dataset), "baseline": BASELINE_COMMIT,
-              "live": "scan step = 1 voxel",
+              "live": "scan step and AOV march step = 1 voxel",
               "threads": int(dr.thread_count()), "frames": frames, "compiles": comp, "accuracy": acc}
     from npr_mi.utils import atomic_path
     from _report import print_and_save

@@ -70,8 +70,9 @@ _FROZEN_AOVS: dict = {}
 _LOCK = threading.RLock()
 
 
-def _frozen_aovs(field, names):
-    """``camera -> tuple of flat AOV channels`` of ``field`` (render_aovs at spp 1) as a frozen kernel."""
+def _frozen_aovs(field, names, step=None):
+    """``camera -> tuple of flat AOV channels`` of ``field`` (render_aovs at spp 1, march step
+    ``step``) as a frozen kernel."""
     import drjit as dr
     import mitsuba as mi
 
@@ -79,14 +80,14 @@ def _frozen_aovs(field, names):
 
     texs = field.textures()
     occ = field.occupancy_array()
-    key = (mi.variant(), id(field), names) + tuple(id(x) for x in texs) + (id(occ),)
+    key = (mi.variant(), id(field), names, step) + tuple(id(x) for x in texs) + (id(occ),)
     hit = _FROZEN_AOVS.get(key)
     if hit is None:
         def fn(cam, idx, texs, occ):  # the field's textures and occupancy are inputs (their data is read)
             org, right, up, back, cx, cy, ifx, ify, w = cam
             row = idx // w
             o, d = pinhole_ray(org, right, up, back, cx, cy, ifx, ify, idx - row * w, row)
-            vals = resolve(march(field, o, d, names), d, names)
+            vals = resolve(march(field, o, d, names, step=step), d, names)
             return tuple(c for a in names for c in ((vals[a],) if len(AOV_CHANNELS[a]) == 1
                                                        else (vals[a][0], vals[a][1], vals[a][2])))
 
@@ -123,19 +124,32 @@ class FrameRenderer:
         Rays per pixel of the default AOV renderer.
     has_roughness : bool, optional
         Ask for roughness (the specular terms); default: whether the field has a roughness grid.
+    step : float, optional
+        Longest segment of the default AOV renderer's march, in world units (default: half the
+        smallest voxel side, :func:`npr_mi.field.march.default_step`).  A viewer may take one
+        voxel: on spot's fit about a third less march time, with depths 0.04 % of the box's
+        diagonal apart (99th percentile) and normals 0.15° apart on average
+        (``benchmarks/frame.py``'s live path).
     """
 
     def __init__(self, field=None, background=(1.0, 1.0, 1.0), aov_fn=None, rgb_fn=None, spp: int = 1,
-                 has_roughness: bool | None = None):
+                 has_roughness: bool | None = None, step: float | None = None):
         from .stylize import parse_background
 
         if field is None and aov_fn is None:
             raise ValueError("field: give a field or an aov_fn")
         if isinstance(spp, bool) or int(spp) != spp or spp < 1:
             raise ValueError(f"spp: must be an integer >= 1, got {spp}")
+        if step is not None:
+            if field is None:
+                raise ValueError("step: the march step needs a field (an aov_fn renders its own AOVs)")
+            from .field.march import check_step
+
+            step = check_step(field, step)
         self.field = field
         self.background = parse_background(background)
         self.spp = int(spp)
+        self.step = step
         self._aov_fn = aov_fn
         self._rgb_fn = rgb_fn
         self._model = None
@@ -154,9 +168,9 @@ class FrameRenderer:
         from .field.march import AOV_CHANNELS, parse_aovs, render_aovs
 
         if self.spp != 1:
-            return render_aovs(self.field, camera, aovs=names, spp=self.spp)
+            return render_aovs(self.field, camera, aovs=names, spp=self.spp, step=self.step)
         names = parse_aovs(names)
-        vals = _frozen_aovs(self.field, names)(camera)
+        vals = _frozen_aovs(self.field, names, self.step)(camera)
         h, w = camera.height, camera.width
         out, i = {}, 0
         for a in names:  # the read-back of render_aovs: one flat channel at a time

@@ -157,3 +157,25 @@ def test_frames_from_several_threads_match_one_thread(cube):
     for a, b in zip(got, ref * 2):
         np.testing.assert_array_equal(a, b)
     assert not np.array_equal(ref[0], ref[1])
+
+
+def test_a_coarser_march_step_is_the_aovs_of_that_step(cube):
+    """``step`` reaches the frozen AOV march: the AOVs are render_aovs' at that step, a little off
+    the default half-voxel step's, and a bad step is refused by name."""
+    vs = float(np.min(cube.voxel_size))
+    cam = cam_at(VIEWS[2])
+    names = ("depth", "normal", "opacity")
+    coarse = FrameRenderer(cube, background=BG, step=vs).aovs(cam, names)
+    fine = FrameRenderer(cube, background=BG).aovs(cam, names)
+    ref = render_aovs(cube, cam, aovs=names, step=vs)
+    for k in names:
+        np.testing.assert_allclose(coarse[k], ref[k], atol=1e-6, err_msg=k)
+    on = fine["opacity"] > 0.5
+    dz = np.abs(coarse["depth"] - fine["depth"])[on]
+    assert 0.0 < dz.max() < 0.5 * vs  # another quadrature, the same surface
+    img = FrameRenderer(cube, background=BG, step=vs).render(cam, "gooch", lines=GOOCH_LINES)
+    assert np.all(np.isfinite(img)) and (img.max(-1) < 0.1).sum() > 40  # lines still drawn
+    with pytest.raises(ValueError, match="step"):
+        FrameRenderer(cube, step=0.0)
+    with pytest.raises(ValueError, match="step"):
+        FrameRenderer(aov_fn=lambda cam, names: {}, step=vs)
