@@ -120,6 +120,9 @@ def _ref(res: dict, r: dict) -> dict:
 
 
 def print_table(res: dict) -> None:
+    sys.path.insert(0, str(ROOT))
+    from npr_mi.utils import grid_text
+
     runs = res["runs"]
     n_st = max(len(r["stages"]) for r in runs)
     print(f"### fit speed — {res['dataset']}, {res['threads']} threads, cold kernel cache per run\n")
@@ -128,8 +131,9 @@ def print_table(res: dict) -> None:
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for r in runs:
-        st = [f"{s['seconds']:.1f} ({s['resolution']}³{' r' if s['kind'] == 'refine' else ''}, "
-              f"{s['iterations']})" for s in r["stages"]] + ["-"] * (n_st - len(r["stages"]))
+        st = [f"{s['seconds']:.1f} ({grid_text(s['resolution'], s.get('grid'))}"
+              f"{ {'refine': ' r', 'band': ' band'}.get(s['kind'], '')}, {s['iterations']})"
+              for s in r["stages"]] + ["-"] * (n_st - len(r["stages"]))
         ref = _ref(res, r)
         cells = [r["label"], r["preset"], r["src"], f"{r['wall_s']:.1f}", f"{r['cpu_s']:.1f}"] + st + [
             f"{ref['wall_s'] / r['wall_s']:.2f}", f"{ref['cpu_s'] / r['cpu_s']:.2f}", ref["label"],
