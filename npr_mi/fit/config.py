@@ -430,7 +430,7 @@ _PURPOSE = {
              "and cow",
     "lean": "as dense with 4096 rays per step, 150 steps at 32³ and 64³ and a 30-step refinement: "
             "the accuracy of baseline (at most 0.2 dB of test PSNR and 0.1° of normals below it on spot, "
-            "fandisk and primitives) in about 0.55× its time and 0.3× the default's",
+            "fandisk and primitives) in 0.5–0.6× its time and a third of the default's",
 }
 
 
