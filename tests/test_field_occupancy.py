@@ -93,7 +93,7 @@ def test_skipping_reduces_the_work_per_ray():
 
 @pytest.mark.parametrize("factor", [1, 3])
 def test_rays_meeting_cells_never_miss_a_marked_cell_and_stay_near_them(factor):
-    """Against a dense reference (64 samples per cell along each chord): every ray through a marked
+    """Against a dense reference (about 40 samples per cell along each chord): every ray through a marked
     cell is reported, and no ray further than two coarse cells from every marked cell is."""
     rng = np.random.default_rng(3)
     lo, hi = np.array([-0.3, 0.1, -1.0]), np.array([0.9, 0.7, 1.4])  # box and grid not cubic
@@ -127,4 +127,3 @@ def test_rays_meeting_cells_never_miss_a_marked_cell_and_stay_near_them(factor):
     assert not rays_meeting_cells(np.zeros((4, 4, 4), bool), lo, hi, o, d).any()
     with pytest.raises(ValueError, match="cells"):
         rays_meeting_cells(np.zeros((4, 4), bool), lo, hi, o, d)
-

@@ -353,7 +353,7 @@ def test_rays_that_cannot_meet_density_are_left_out_of_the_batches(data):
     st, params = loop.begin_stage(0, params, data, cfg, model, integ, rays, hull, 0)
     assert st.pool is not None and 0.2 < len(st.pool) / len(rays) < 0.9
     out = np.setdiff1d(np.arange(len(rays)), st.pool)
-    assert np.all(rays.alpha[out] == 0) and np.all(rays.alpha[st.pool[rays.alpha[st.pool] > 0]] > 0)
+    assert np.all(rays.alpha[out] == 0)
     assert (rays.alpha[st.pool] > 0).sum() == (rays.alpha > 0).sum()  # every ray on the object is kept
     for it in range(st.iterations):
         idx, _ = rays.draw(st.seed, st.index, it, cfg.batch_rays, pool=st.pool)
@@ -365,7 +365,6 @@ def test_rays_that_cannot_meet_density_are_left_out_of_the_batches(data):
         for j in (0.0, 0.37, 0.999):
             L, A = integ.march(dr.ADMode.Primal, o, d, dr.full(mi.Float, j, len(out)))[:2]
             assert float(dr.max(A)[0]) == 0.0
-    integ.set_support(None)
     o, d, _, _ = rays.batch(st.pool)
     with dr.suspend_grad():
         A = integ.march(dr.ADMode.Primal, o, d, dr.full(mi.Float, 0.5, len(st.pool)))[1]

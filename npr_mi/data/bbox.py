@@ -447,9 +447,7 @@ def select_bbox(cameras, masks, override=None, hint=None, resolution: int = 128,
         Why the hint was not used, or why the masks were not.
     """
     if override is not None:
-        lo, hi = (np.asarray(x, np.float64).reshape(3) for x in override)
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
-            raise ValueError(f"--bbox: expected max > min on every axis, got {lo.tolist()}, {hi.tolist()}")
+        lo, hi = box_arrays(*override, what="--bbox")
         return lo, hi, "--bbox", None
     hint_box = None
     if hint is not None:
@@ -485,11 +483,18 @@ def fmt_box(lo, hi) -> str:
     return f"{f(lo)} .. {f(hi)}"
 
 
-def cube_box(bbox_min, bbox_max, margin: float = 0.06) -> tuple[np.ndarray, np.ndarray]:
-    """The cube around ``bbox`` with the centre of ``bbox``: its side is the largest side × (1 + ``margin``)."""
+def box_arrays(bbox_min, bbox_max, what: str = "bbox") -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` as (3,) float64 arrays, finite with ``hi > lo`` on every axis (else a
+    ``ValueError`` naming ``what``)."""
     lo, hi = (np.asarray(x, np.float64).reshape(3) for x in (bbox_min, bbox_max))
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
-        raise ValueError(f"bbox: expected [[min xyz], [max xyz]] with max > min, got {[lo.tolist(), hi.tolist()]}")
+        raise ValueError(f"{what}: expected max > min on every axis, got {lo.tolist()}, {hi.tolist()}")
+    return lo, hi
+
+
+def cube_box(bbox_min, bbox_max, margin: float = 0.06) -> tuple[np.ndarray, np.ndarray]:
+    """The cube around ``bbox`` with the centre of ``bbox``: its side is the largest side × (1 + ``margin``)."""
+    lo, hi = box_arrays(bbox_min, bbox_max)
     c = 0.5 * (lo + hi)
     h = 0.5 * float(np.max(hi - lo)) * (1.0 + margin)
     return c - h, c + h
@@ -504,9 +509,7 @@ def aspect_box(bbox_min, bbox_max, margin: float = 0.06, cells: int = 32) -> tup
     (:func:`npr_mi.field.grid.grid_shape`) then has exactly cubic voxels on every axis.
     The centre stays where it was.
     """
-    lo, hi = (np.asarray(x, np.float64).reshape(3) for x in (bbox_min, bbox_max))
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
-        raise ValueError(f"bbox: expected max > min on every axis, got {lo.tolist()}, {hi.tolist()}")
+    lo, hi = box_arrays(bbox_min, bbox_max)
     if margin < 0 or int(cells) < 1:
         raise ValueError(f"margin/cells: expected >= 0 / >= 1, got {margin}/{cells}")
     side = float(np.max(hi - lo)) * (1.0 + margin)

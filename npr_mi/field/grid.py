@@ -97,6 +97,17 @@ def grid_shape(bbox_min, bbox_max, res: int, min_voxels: int = 2) -> tuple[int, 
     return (n[2], n[1], n[0])
 
 
+def cell_centers(bbox_min, bbox_max, shape) -> np.ndarray:
+    """World positions of the cell centres of a ``shape`` grid ((Z, Y, X), or an int for a cube)
+    over the box: (Z, Y, X, 3) float64 as (x, y, z)."""
+    lo = np.asarray(bbox_min, np.float64).reshape(3)
+    ext = np.asarray(bbox_max, np.float64).reshape(3) - lo
+    nz, ny, nx = as_shape(shape)
+    ax = [lo[a] + (np.arange(n) + 0.5) / n * ext[a] for a, n in enumerate((nx, ny, nz))]
+    zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
+    return np.stack([xx, yy, zz], axis=-1)
+
+
 def as_shape(res) -> tuple[int, int, int]:
     """(Z, Y, X) of ``res``: an int (a cube of ``res``³ voxels) or a (Z, Y, X) shape."""
     shape = (int(res),) * 3 if np.ndim(res) == 0 else tuple(int(n) for n in res)
@@ -292,11 +303,7 @@ class Field:
 
     def voxel_centers(self) -> np.ndarray:
         """World positions of the voxel centres, (Z, Y, X, 3) as (x, y, z)."""
-        nx, ny, nz = self.resolution
-        axes = [self.bbox_min[a] + (np.arange(n) + 0.5) * self.voxel_size[a]
-                for a, n in enumerate((nx, ny, nz))]
-        zz, yy, xx = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
-        return np.stack([xx, yy, zz], axis=-1)
+        return cell_centers(self.bbox_min, self.bbox_max, self.sigma.shape)
 
     def copy(self) -> "Field":
         """A deep copy of the numpy grids and meta (no cached textures or bindings)."""

@@ -37,6 +37,13 @@ def _pool_axis(a: np.ndarray, axis: int, factor: int) -> np.ndarray:
     return np.concatenate(parts, axis=axis)
 
 
+def _max_pool(a: np.ndarray, factor: int) -> np.ndarray:
+    """:func:`_pool_axis` along every axis: the coarse cells of ``factor`` fine ones."""
+    for axis in range(3):
+        a = _pool_axis(a, axis, int(factor))
+    return a
+
+
 def build_occupancy(sigma: np.ndarray, factor: int = 4, threshold: float | None = None,
                     dilate: int = 1, diagonal: float | None = None) -> np.ndarray:
     """Occupancy grid of a σ grid: compare, dilate by a voxel, max-pool by ``factor``.
@@ -83,10 +90,7 @@ def build_occupancy(sigma: np.ndarray, factor: int = 4, threshold: float | None 
     fine = s > threshold
     if dilate > 0 and fine.any():
         fine = ndimage.binary_dilation(fine, structure=np.ones((3, 3, 3), bool), iterations=int(dilate))
-    occ = fine
-    for axis in range(3):
-        occ = _pool_axis(occ, axis, int(factor))
-    return occ
+    return _max_pool(fine, factor)
 
 
 def occupied_fraction(occupancy: np.ndarray) -> float:
@@ -160,9 +164,7 @@ def rays_meeting_cells(cells: np.ndarray, bbox_min, bbox_max, o: np.ndarray, d: 
     m = m.astype(bool)
     if not m.any() or len(o) == 0:
         return np.zeros(len(o), bool)
-    for axis in range(3):
-        m = _pool_axis(m, axis, int(factor))
-    m = ndimage.binary_dilation(m, structure=np.ones((3, 3, 3), bool))
+    m = ndimage.binary_dilation(_max_pool(m, factor), structure=np.ones((3, 3, 3), bool))
     lo = np.asarray(bbox_min, np.float64).reshape(3)
     ext = np.asarray(bbox_max, np.float64).reshape(3) - lo
     scale = np.array(m.shape[::-1], np.float64) / ext

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..jit import aligned, safe_normalize, upload
 from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
-from .grid import Field, grid_shape, ray_box
+from .grid import Field, cell_centers, grid_shape, ray_box
 from .normals import central_difference_normal
 from .sh import sh_count, sh_irradiance
 
@@ -339,10 +339,8 @@ class ShadingModel:
         # the grids' voxels are about σ's, res at most along the box's largest side
         shape = self.field.sigma.shape if res >= self.resolution else grid_shape(self.bbox_min, self.bbox_max, res)
         with dr.suspend_grad():
-            lo, ext = self.bbox_min, self.bbox_max - self.bbox_min
-            ax = [lo[a] + (np.arange(n) + 0.5) / n * ext[a] for a, n in enumerate(shape[::-1])]
-            zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
-            p = mi.Point3f(mi.Float(xx.ravel()), mi.Float(yy.ravel()), mi.Float(zz.ravel()))
+            c = cell_centers(self.bbox_min, self.bbox_max, shape).reshape(-1, 3)
+            p = mi.Point3f(*(mi.Float(aligned(c[:, k], np.float32)) for k in range(3)))
             step = float(np.min(self.field.voxel_size))  # the dense grid's voxels (shadows are coarse)
             for key in keys:
                 if key == "sun":

@@ -22,6 +22,7 @@ from ..field.grid import ray_box_np
 from ..field.shading_model import normalize_lights
 from ..jit import aligned
 from ..shading.lights import model_lights
+from .config import BOXES
 
 
 @dataclass
@@ -117,8 +118,8 @@ def fit_data(dataset, split: str = "train", hide_lights: bool = False, bbox=None
     in whole cells of its largest side / ``cells`` (the first stage's resolution, so that every
     stage's voxels are cubic), with ``box="cube"`` it is a cube (:attr:`FitConfig.box`).
     """
-    if box not in ("aspect", "cube"):
-        raise ValueError(f"box: expected 'aspect' or 'cube', got {box!r}")
+    if box not in BOXES:
+        raise ValueError(f"box: expected one of {', '.join(BOXES)}, got {box!r}")
     if isinstance(dataset, FitData):
         return dataset
     if isinstance(dataset, (str, os.PathLike)):

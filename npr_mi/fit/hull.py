@@ -9,17 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from ..field.grid import as_shape
+from ..field.grid import as_shape, cell_centers
 from ..field.units import REFERENCE_SIDE, density_scale  # noqa: F401  (the fit's density units)
-
-
-def _centers(bbox_min, bbox_max, shape) -> np.ndarray:
-    lo = np.asarray(bbox_min, np.float64)
-    ext = np.asarray(bbox_max, np.float64) - lo
-    nz, ny, nx = as_shape(shape)
-    ax = [lo[a] + (np.arange(n) + 0.5) / n * ext[a] for a, n in enumerate((nx, ny, nz))]
-    zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
-    return np.stack([xx, yy, zz], axis=-1)
 
 
 def default_tolerance(n_views: int) -> int:
@@ -84,7 +75,7 @@ def visual_hull(cameras, masks, bbox_min, bbox_max, res, threshold: float = 0.5,
         # kept by the MaskViews: a 32³ hull supersampled twice and a 64³ one carve one lattice
         key = ("visual_hull", box, fine, float(radius), int(tolerance))
         if key not in masks.memo:
-            masks.memo[key] = carve_votes(cameras, masks, _centers(bbox_min, bbox_max, fine).reshape(-1, 3),
+            masks.memo[key] = carve_votes(cameras, masks, cell_centers(bbox_min, bbox_max, fine).reshape(-1, 3),
                                           radius=radius, threshold=threshold, tolerance=tolerance,
                                           pixel_margin=0.0)
         return masks.memo[key]
