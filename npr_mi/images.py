@@ -48,14 +48,28 @@ def encode_srgb(rgb) -> np.ndarray:
     return np.clip(np.asarray(colour.cctf_encoding(_clean(rgb), function="sRGB"), dtype=np.float32), 0.0, 1.0)
 
 
-def decode_srgb(x) -> np.ndarray:
-    """Linear values of sRGB-encoded values in [0, 1] (clipped first; NaN reads as 0).
-
-    The inverse of :func:`encode_srgb` (colour-science's IEC 61966-2-1 curve).
-    """
+def _decode_curve(x) -> np.ndarray:
     import colour
 
     return np.asarray(colour.cctf_decoding(_clean(x), function="sRGB"), dtype=np.float32)
+
+
+def decode_srgb(x) -> np.ndarray:
+    """Linear values of sRGB-encoded values in [0, 1] (clipped first; NaN reads as 0).
+
+    The inverse of :func:`encode_srgb` (colour-science's IEC 61966-2-1 curve).  Values that
+    are all 8- or 16-bit codes (``k / 255`` or ``k / 65535`` in float32, as :func:`read_png`
+    makes them) are looked up in the curve's table of those codes: the same values, without
+    evaluating the curve per pixel.
+    """
+    a = np.asarray(x)
+    if a.dtype == np.float32 and a.size > 65536:
+        for top in (255, 65535):
+            q = np.rint(a * np.float32(top))
+            if np.array_equal(q / np.float32(top), a):  # False wherever a is NaN or out of range
+                codes = np.arange(top + 1, dtype=np.float32) / np.float32(top)
+                return _decode_curve(codes)[q.astype(np.int64)]
+    return _decode_curve(a)
 
 
 def _colour_channels(shape) -> int:

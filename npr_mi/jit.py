@@ -126,3 +126,43 @@ def local_scatter_reductions():
         yield
     finally:
         dr.set_expand_threshold(old)
+
+
+#: Keys at or above this share the last bucket of :func:`order_by_count`.
+ORDER_BUCKETS = 1024
+
+
+def order_by_count(count: mi.Float, buckets: int = ORDER_BUCKETS) -> mi.UInt32:
+    """A permutation that puts the lanes in non-decreasing order of ``count``, on the device.
+
+    A counting sort: a histogram of the integer part of ``count`` (clamped to
+    ``[0, buckets - 1]``), its exclusive prefix sum, and one slot per lane drawn
+    by an atomic counter.  Nothing is read back to the host, so the kernels that
+    follow are traced while the ones before still run (a numpy ``argsort`` waits
+    for them).  Lanes of one bucket keep the order the counter gives them: their
+    input order on one thread, any order on several.
+
+    Parameters
+    ----------
+    count : mi.Float
+        Per-lane counts (e.g. samples per ray); negative and NaN values go to bucket 0.
+    buckets : int
+        Number of buckets; larger counts share the last one.
+
+    Returns
+    -------
+    perm : mi.UInt32
+        Lane indices: ``count[perm]`` is sorted (up to the clamping).
+    """
+    buckets = int(buckets)
+    if buckets < 1:
+        raise ValueError(f"buckets: expected >= 1, got {buckets}")
+    key = mi.UInt32(dr.clip(dr.fmax(mi.Float(count), 0.0), 0.0, float(buckets - 1)))
+    n = dr.width(key)
+    hist = dr.zeros(mi.UInt32, buckets)
+    dr.scatter_reduce(dr.ReduceOp.Add, hist, mi.UInt32(1), key)
+    start = dr.prefix_sum(hist)  # exclusive
+    slot = dr.scatter_inc(dr.zeros(mi.UInt32, buckets), key)
+    perm = dr.empty(mi.UInt32, n)
+    dr.scatter(perm, dr.arange(mi.UInt32, n), dr.gather(mi.UInt32, start, key) + slot)
+    return perm

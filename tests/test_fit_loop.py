@@ -369,3 +369,28 @@ def test_rays_that_cannot_meet_density_are_left_out_of_the_batches(data):
     with dr.suspend_grad():
         A = integ.march(dr.ADMode.Primal, o, d, dr.full(mi.Float, 0.5, len(st.pool)))[1]
     assert float(dr.max(A)[0]) > 0.5  # the test can fail: the kept rays do meet the sphere
+
+
+def test_rays_are_ordered_by_sample_count_on_the_device():
+    """The step's ray order (by samples per ray) comes from a device counting sort: a permutation
+    whose keys never decrease, with negative and NaN counts first and huge ones last; on one
+    thread it is numpy's stable argsort, so a one-thread fit stays bit-identical."""
+    from npr_mi.jit import ORDER_BUCKETS, order_by_count
+
+    rng = np.random.default_rng(4)
+    k = rng.integers(0, 60, 5000).astype(np.float32)
+    k[:3] = (-2.0, np.nan, 1e9)
+    perm = np.array(order_by_count(mi.Float(k)))
+    assert np.array_equal(np.sort(perm), np.arange(len(k)))
+    key = np.clip(np.nan_to_num(k, nan=0.0), 0, ORDER_BUCKETS - 1)
+    assert np.all(np.diff(key[perm]) >= 0)
+    assert set(perm[:2]) >= {0} and perm[-1] == 2  # -2 in the first bucket, 1e9 in the last
+    n = dr.thread_count()
+    dr.set_thread_count(1)
+    try:
+        one = np.array(order_by_count(mi.Float(k)))
+    finally:
+        dr.set_thread_count(n)
+    assert np.array_equal(one, np.argsort(key, kind="stable"))
+    with pytest.raises(ValueError, match="buckets"):
+        order_by_count(mi.Float(k), 0)

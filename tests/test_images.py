@@ -22,6 +22,30 @@ def test_encode_and_decode_follow_the_iec_curve():
     assert out.dtype == np.float32 and out.tolist() == [0.0, 1.0, 0.0, 1.0]
 
 
+def iec_decode(v):
+    v = np.asarray(v, np.float64)
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+@pytest.mark.parametrize("top", [255, 65535])
+def test_decoding_whole_images_of_8_and_16_bit_codes_is_the_curve(top):
+    """Large arrays of k/255 (k/65535) codes, as read_png makes them, decode to the IEC curve;
+    one value off the codes (or a NaN) and the array still decodes value by value."""
+    rng = np.random.default_rng(top)
+    codes = rng.integers(0, top + 1, (256, 300, 3))
+    x = codes.astype(np.float32) / top
+    y = decode_srgb(x)
+    assert y.dtype == np.float32 and y.shape == x.shape
+    np.testing.assert_allclose(y, iec_decode(x), rtol=1e-6, atol=1e-7)
+    for odd in (0.5, np.nan, 1.5):
+        z = x.copy()
+        z[7, 9, 1] = odd
+        w = decode_srgb(z)
+        np.testing.assert_allclose(w[7, 9, 1], iec_decode(np.clip(np.nan_to_num(odd), 0, 1)), rtol=1e-6)
+        np.testing.assert_array_equal(np.delete(w.ravel(), 7 * 900 + 27 + 1),
+                                      np.delete(y.ravel(), 7 * 900 + 27 + 1))
+
+
 def test_to_uint8_encodes_colour_not_alpha_and_not_data():
     rgba = np.array([[[0.5, 0.18, 0.0, 0.5]]])
     np.testing.assert_array_equal(to_uint8(rgba), [[[188, 118, 0, 128]]])  # 255·0.73536, 255·0.46135

@@ -411,7 +411,7 @@ PRESET_TABLE = {
 #: ``lean``, ``dense`` with half the rays per step and fewer steps (the baseline's accuracy in a
 #: third of the default's time).
 _DENSE = {"band_factor": 0}
-_LEAN = {"band_factor": 0, "batch_rays": 4096, "iterations": (150, 150, 250), "refine_iterations": 30}
+_LEAN = {"band_factor": 0, "batch_rays": 4096, "iterations": (150, 150, 200), "refine_iterations": 30}
 PRESET_TABLE = {k: v + (v[1], _DENSE.get(k, v[1]), _LEAN.get(k, v[1])) for k, v in PRESET_TABLE.items()}
 
 _PURPOSE = {
@@ -428,9 +428,10 @@ _PURPOSE = {
     "dense": "as default without the sparse band: 128³ grids only, about 0.6× the fit time and memory "
              "on spot, test PSNR 0.25–0.45 dB lower and normals up to 0.65° worse on spot, fandisk, primitives "
              "and cow",
-    "lean": "as dense with 4096 rays per step, 150 steps at 32³ and 64³ and a 30-step refinement: "
-            "the accuracy of baseline (at most 0.2 dB of test PSNR and 0.1° of normals below it on spot, "
-            "fandisk and primitives) in 0.5–0.6× its time and a third of the default's",
+    "lean": "as dense with 4096 rays per step, 150 steps at 32³ and 64³, 200 at 128³ and a 30-step "
+            "refinement: about the accuracy of baseline (on spot, fandisk and primitives test PSNR "
+            "-0.3 to +0.1 dB, normals at most 0.25° worse; better on cow, teapot and rocker-arm) in "
+            "half its time and a quarter of the default's",
 }
 
 

@@ -62,7 +62,7 @@ from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.occupancy import rays_meeting_cells, sample_support
 from ..field.shading_model import ShadingModel
-from ..jit import local_scatter_reductions, upload as upload_array
+from ..jit import local_scatter_reductions, order_by_count, upload as upload_array
 from ..utils import grid_text, note, progress
 from . import losses
 from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
@@ -333,12 +333,16 @@ def _surface(sigma: np.ndarray, data: FitData, cfg: FitConfig, R: int) -> dict |
 def step(st: Stage, it: int) -> tuple[float, float]:
     """Step ``it`` of stage ``st``: one batch, the losses, radiative backpropagation, Adam, projection.
 
+    Nothing in a step reads the device back (the rays are ordered by sample count on the
+    device too), so the host traces the next kernels while the last ones still run.
+
     Returns
     -------
-    loss : float
-        The ray loss of the batch (photometric, alpha and entropy terms, weighted).
-    mse : float
-        Mean squared colour error of the batch (for the training PSNR).
+    loss : mi.Float
+        The ray loss of the batch (photometric, alpha and entropy terms, weighted), one
+        scheduled value: reading it waits for the step's kernels.
+    mse : mi.Float
+        Mean squared colour error of the batch (for the training PSNR), likewise.
     """
     cfg, w, opt, model = st.cfg, st.cfg.weights, st.opt, st.model
     B = int(cfg.batch_rays)
@@ -356,7 +360,7 @@ def step(st: Stage, it: int) -> tuple[float, float]:
         if st.support_sort:
             # rays in order of their sample count: the SIMD packets of the march then hold
             # rays of similar length (a packet runs as long as its longest ray)
-            perm = upload_array(np.argsort(np.array(k_range[1] - k_range[0]), kind="stable"), mi.UInt32, np.uint32)
+            perm = order_by_count(k_range[1] - k_range[0])
             o, d, target, alpha, jitter = (dr.gather(type(v), v, perm) for v in (o, d, target, alpha, jitter))
             k_range = tuple(dr.gather(mi.Float, k, perm) for k in k_range)
         dr.eval(k_range)
@@ -378,7 +382,7 @@ def step(st: Stage, it: int) -> tuple[float, float]:
         # the adjoint march visits exactly the primal's samples: rays in order of how many
         # the primal evaluated, so that a SIMD packet holds rays that stop together
         k_lo = k_range[0]
-        perm = upload_array(np.argsort(np.array(k_end - k_lo), kind="stable"), mi.UInt32, np.uint32)
+        perm = order_by_count(k_end - k_lo)
         o, d, jitter, δL, δA, L, A, k_lo, k_end = (dr.gather(type(v), v, perm) for v in
                                                     (o, d, jitter, δL, δA, L, A, k_lo, k_end))
         st.integrator.march(dr.ADMode.Backward, o, d, jitter, δL=δL, δA=δA, L_total=L, A_total=A,
@@ -455,7 +459,13 @@ def step(st: Stage, it: int) -> tuple[float, float]:
         v = opt["sun_dir"]
         opt["sun_dir"] = v * dr.rsqrt(dr.fmax(dr.sum(v * v), 1e-12))
     model.set_params({k: opt[k] for k in opt.keys()}, sanitized=True)
-    return float(loss[0]), float(mse[0])
+    out = dr.detach(loss), dr.detach(mse)
+    dr.schedule(out)
+    return out
+
+
+#: Steps between two reads of the fit's losses (each read waits for the device).
+READ_EVERY = 10
 
 
 def plateaued(losses_: list, rel: float, window: int) -> bool:
@@ -550,15 +560,21 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         grid = [int(n) for n in params["sigma"].shape[2::-1]]  # (X, Y, Z) voxels of the dense grids
         bar = progress(range(st.iterations), desc=f"{desc} {grid_text(st.resolution, grid)}"
                        + ("" if st.kind == "grid" else " " + st.kind), leave=False)
+        pending = []  # the steps' losses, read back in groups: a read waits for the device
         for it in bar:
             with local_scatter_reductions():  # one adjoint kernel for every stage's grids
-                lv, mv = step(st, it)
-            losses_.append(lv)
-            mses.append(mv)
-            if it % 10 == 0 or it == st.iterations - 1:
-                bar.set_postfix(loss=f"{lv:.4f}",
+                pending.append(step(st, it))
+            last = it == st.iterations - 1
+            if not (last or it % READ_EVERY == READ_EVERY - 1 or cfg.plateau > 0):
+                continue
+            for lv, mv in pending:
+                losses_.append(float(lv[0]))
+                mses.append(float(mv[0]))
+            pending = []
+            if it % READ_EVERY == READ_EVERY - 1 or last:
+                bar.set_postfix(loss=f"{losses_[-1]:.4f}",
                                 psnr=f"{-10 * math.log10(max(np.mean(mses[-20:]), 1e-10)):.2f}")
-            if it < st.iterations - 1 and plateaued(losses_, cfg.plateau, cfg.plateau_window):
+            if not last and plateaued(losses_, cfg.plateau, cfg.plateau_window):
                 break
         bar.close()
         params = st.params_numpy(params)
