@@ -6,7 +6,9 @@ per stage (``--full``: the preset's own iteration counts), with the library unto
 phases are told apart by wrapping, from here, the objects a stage holds:
 
 * **pass A (plain)**: the fit as it runs, with Dr.Jit's kernel history on
-  (``dr.JitFlag.KernelHistory``): wall seconds per step, kernel launches per step and the
+  (``dr.JitFlag.KernelHistory``): wall seconds per step (each step waited for: a fit traces the
+  next step while the last one's kernels run, so it is up to the *Python* share faster), kernel
+  launches per step and the
   kernel compile time (``codegen_time + backend_time`` of every launch; with ``--cache cold``,
   the default, the kernel cache starts empty, as in a first fit);
 * **pass B (attributed)**: the same steps with ``dr.JitFlag.LaunchBlocking`` and a
@@ -237,6 +239,10 @@ def install_hooks(loop, prof: Profiler, attribute: bool, record: dict, on_stage_
     def step(st, it):
         prof.push("data")
         r = orig_step(st, it)
+        if not attribute:
+            # the step reads nothing back and returns at once; its wall ends with its kernels
+            # (a fit overlaps the next step's tracing with them, and runs up to 'python' faster)
+            dr.sync_thread()
         prof.pop()
         record["stages"][-1]["steps"].append({k: dict(v) for k, v in prof.acc.items() if k != "setup"})
         prof.reset()
