@@ -330,7 +330,7 @@ def _surface(sigma: np.ndarray, data: FitData, cfg: FitConfig, R: int) -> dict |
             "n": upload_array(sv["normal"], mi.Vector3f), "weight": upload_array(sv["weight"], mi.Float)}
 
 
-def step(st: Stage, it: int) -> tuple[float, float]:
+def step(st: Stage, it: int) -> tuple:
     """Step ``it`` of stage ``st``: one batch, the losses, radiative backpropagation, Adam, projection.
 
     Nothing in a step reads the device back (the rays are ordered by sample count on the
