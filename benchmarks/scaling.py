@@ -4,15 +4,17 @@ Three sweeps, each a log-log fit ``time ∝ size^slope``:
 
 * **image resolution** (``--res-list``, default 128 256 512, ``--views`` views): datasets of
   ``scenes/spot.xml`` rendered at low spp into ``--data-dir`` (reused when they match), then a
-  *short fit* — the preset's stages with ``--steps`` steps each — timed as its parts: loading
+  *short fit* — the preset's stages (the band's and the refinement's too) with ``--steps``
+  steps each — timed as its parts: loading
   the images (``fit_data``), the training-ray table (``Rays``), the visual hull, the stage
   set-ups (upsampling, carve mask, shadow grids), the first step of each stage (kernel compile)
   and the warm steps.  The step time (median warm step of the final grid) should not depend on
   the image size (the batch is fixed); the data terms do.
 * **view count** (``--views-list``, default 16 32 64 128, at ``--views-res``): the same.
 * **final grid** (``--grids``, default 64 128 256): two steps of the preset's first stage, then
-  one stage of ``--steps`` steps at that grid, on the first dataset; the step time grows with
-  the samples per ray (∝ R) and with the full-grid Adam/TV/projection passes (∝ R³).
+  one stage of ``--steps`` steps at that grid (no band stage after it), on the first dataset;
+  the step time grows with the samples per ray (∝ R) and with the full-grid
+  Adam/TV/projection passes (∝ R³).
 * **render and scan** against resolution (``--render-res``, default 128 256 512):
   ``npr_mi.field.march.render_aovs`` (albedo, depth, normal, opacity) and
   ``npr_mi.edges.scan.scan`` (opacity mode) of one test view of a field (``--field``, else the
@@ -136,8 +138,11 @@ class Timers:
             return st, params
 
         def step(st, it):
+            import drjit as dr
+
             t0 = time.perf_counter()
-            r = orig["step"](st, it)  # returns Python floats: the step has finished
+            r = orig["step"](st, it)
+            dr.sync_thread()  # the step returns before its kernels have run: wait for them
             self.steps.append((st.index, st.resolution, st.refine, time.perf_counter() - t0))
             return r
 
@@ -196,7 +201,7 @@ def grid_point(ds: Path, cfg, R: int, steps: int):
 
     data = fit_data(ds, "train")
     r0 = cfg.resolutions[0]
-    c = cfg.replace(resolutions=(r0, R), iterations=(2, steps), refine_iterations=0)
+    c = cfg.replace(resolutions=(r0, R), iterations=(2, steps), refine_iterations=0, band_factor=0)
     with Timers() as tm:
         t0 = time.perf_counter()
         tm.loop.fit_field(data, c, seed=0, desc=f"grid {R}³")
@@ -299,6 +304,7 @@ def main(argv=None):
 
     cfg = make_preset(args.preset)
     short = cfg.replace(iterations=tuple(min(i, args.steps) for i in cfg.iterations),
+                        band_iterations=min(cfg.band_iterations, args.steps),
                         refine_iterations=min(cfg.refine_iterations, args.steps))
     result = {"benchmark": "scaling", "variant": mi.variant(), "threads": dr.thread_count(),
               "preset": args.preset, "steps": args.steps, "batch_rays": cfg.batch_rays, "spp": args.spp}
