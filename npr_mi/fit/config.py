@@ -408,8 +408,8 @@ PRESET_TABLE = {
 
 #: The last three columns: ``fine``, the name of the default with the sparse surface band from before
 #: the band was part of the default (the same config), ``dense``, the default without the band, and
-#: ``lean``, ``dense`` with half the rays per step and fewer steps (the baseline's accuracy in a
-#: third of the default's time).
+#: ``lean``, ``dense`` with half the rays per step and fewer steps (about the baseline's accuracy
+#: in a third of the default's time).
 _DENSE = {"band_factor": 0}
 _LEAN = {"band_factor": 0, "batch_rays": 4096, "iterations": (150, 150, 200), "refine_iterations": 30}
 PRESET_TABLE = {k: v + (v[1], _DENSE.get(k, v[1]), _LEAN.get(k, v[1])) for k, v in PRESET_TABLE.items()}
@@ -431,7 +431,7 @@ _PURPOSE = {
     "lean": "as dense with 4096 rays per step, 150 steps at 32³ and 64³, 200 at 128³ and a 30-step "
             "refinement: about the accuracy of baseline (on spot, fandisk and primitives test PSNR "
             "-0.3 to +0.1 dB, normals at most 0.25° worse; better on cow, teapot and rocker-arm) in "
-            "half its time and a quarter of the default's",
+            "0.55-0.65× its time and a third of the default's",
 }
 
 
