@@ -18,6 +18,7 @@ layouts is a straight (not premultiplied) alpha.
 from __future__ import annotations
 
 import warnings
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +55,14 @@ def _decode_curve(x) -> np.ndarray:
     return np.asarray(colour.cctf_decoding(_clean(x), function="sRGB"), dtype=np.float32)
 
 
+@lru_cache(maxsize=2)
+def _code_table(top: int) -> np.ndarray:
+    """The linear values of the codes ``k / top``, k = 0 … top (read-only)."""
+    t = _decode_curve(np.arange(top + 1, dtype=np.float32) / np.float32(top))
+    t.flags.writeable = False
+    return t
+
+
 def decode_srgb(x) -> np.ndarray:
     """Linear values of sRGB-encoded values in [0, 1] (clipped first; NaN reads as 0).
 
@@ -67,8 +76,7 @@ def decode_srgb(x) -> np.ndarray:
         for top in (255, 65535):
             q = np.rint(a * np.float32(top))
             if np.array_equal(q / np.float32(top), a):  # False wherever a is NaN or out of range
-                codes = np.arange(top + 1, dtype=np.float32) / np.float32(top)
-                return _decode_curve(codes)[q.astype(np.int64)]
+                return _code_table(top)[q.astype(np.int64)]
     return _decode_curve(a)
 
 
