@@ -157,7 +157,7 @@ def order_by_count(count: mi.Float, buckets: int = ORDER_BUCKETS) -> mi.UInt32:
     buckets = int(buckets)
     if buckets < 1:
         raise ValueError(f"buckets: expected >= 1, got {buckets}")
-    key = mi.UInt32(dr.clip(dr.fmax(mi.Float(count), 0.0), 0.0, float(buckets - 1)))
+    key = mi.UInt32(dr.minimum(dr.fmax(mi.Float(count), 0.0), float(buckets - 1)))  # fmax: NaN -> 0
     n = dr.width(key)
     hist = dr.zeros(mi.UInt32, buckets)
     dr.scatter_reduce(dr.ReduceOp.Add, hist, mi.UInt32(1), key)

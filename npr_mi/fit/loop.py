@@ -565,13 +565,14 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
             with local_scatter_reductions():  # one adjoint kernel for every stage's grids
                 pending.append(step(st, it))
             last = it == st.iterations - 1
-            if not (last or it % READ_EVERY == READ_EVERY - 1 or cfg.plateau > 0):
+            shown = last or it % READ_EVERY == READ_EVERY - 1
+            if not (shown or cfg.plateau > 0):  # the plateau rule needs every step's loss
                 continue
             for lv, mv in pending:
                 losses_.append(float(lv[0]))
                 mses.append(float(mv[0]))
             pending = []
-            if it % READ_EVERY == READ_EVERY - 1 or last:
+            if shown:
                 bar.set_postfix(loss=f"{losses_[-1]:.4f}",
                                 psnr=f"{-10 * math.log10(max(np.mean(mses[-20:]), 1e-10)):.2f}")
             if not last and plateaued(losses_, cfg.plateau, cfg.plateau_window):
