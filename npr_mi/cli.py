@@ -281,8 +281,9 @@ def _reader_options(sp):
                     help="accept absolute paths and paths leaving the dataset folder in its files")
 
 
-def _read_dataset(args, split):
-    """Load ``args.dataset`` (any supported layout) with the reader options."""
+def _read_dataset(args, split, gt: bool = True):
+    """Load ``args.dataset`` (any supported layout) with the reader options (``gt``: with its
+    per-view ground truth)."""
     from npr_mi.data.parsers import DEFAULT_TOLERANCE, load_dataset
 
     if args.tolerance is not None and args.mask_from_background is None:
@@ -290,7 +291,7 @@ def _read_dataset(args, split):
     tol = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
     if not 0.0 <= tol < 1.0:
         raise CLIError(f"argument --tolerance: expected a number in [0, 1), got {args.tolerance}")
-    return load_dataset(args.dataset, split, mask_from_background=args.mask_from_background,
+    return load_dataset(args.dataset, split, gt=gt, mask_from_background=args.mask_from_background,
                         tolerance=tol, allow_outside_paths=args.allow_outside_paths)
 
 
@@ -317,7 +318,7 @@ def _cmd_fit(args):
 
     check_output(out, "OUT", [("DATASET", ds)])
     args.output = f"OUT {out}"
-    data = _read_dataset(args, "train")
+    data = _read_dataset(args, "train", gt=False)  # a fit reads no ground truth
     res = fit(data, out, preset=args.preset, resume=args.resume, seed=args.seed, config=cfg,
               specular=False if args.no_specular else None, hide_lights=args.hide_lights,
               bbox=args.bbox)

@@ -1,8 +1,9 @@
-"""Images on disk: the sRGB transfer curve (colour-science) and 8-bit PNG reading and writing.
+"""Images on disk: the sRGB transfer curve and 8-bit PNG reading and writing.
 
 Colour is linear everywhere inside npr-mi; these are the only functions that
-apply or remove the sRGB curve (IEC 61966-2-1) and the only ones that write
-or read PNG files.
+apply or remove the sRGB curve (IEC 61966-2-1, evaluated by Dr.Jit's
+``srgb_to_linear`` / ``linear_to_srgb`` on the active variant, already loaded by every
+process that reads images) and the only ones that write or read PNG files.
 
 * :func:`encode_srgb` / :func:`decode_srgb` — linear ⇄ sRGB on float arrays;
 * :func:`to_uint8` — the 8-bit pixels of a float image (colour channels
@@ -44,15 +45,24 @@ def encode_srgb(rgb) -> np.ndarray:
     float32 array
         The sRGB-encoded values in [0, 1], same shape.
     """
-    import colour
+    return np.clip(_curve(rgb, encode=True), 0.0, 1.0)
 
-    return np.clip(np.asarray(colour.cctf_encoding(_clean(rgb), function="sRGB"), dtype=np.float32), 0.0, 1.0)
+
+def _curve(x, encode: bool) -> np.ndarray:
+    """The sRGB curve (``encode``: linear → sRGB, else its inverse) of ``x`` as float32, same shape."""
+    import drjit as dr
+    import mitsuba as mi
+
+    a = _clean(x)
+    if a.size == 0:
+        return a.astype(np.float32)
+    v = mi.Float64(np.ascontiguousarray(a.ravel()))  # float64, as the values are rounded once, to float32
+    v = dr.linear_to_srgb(v) if encode else dr.srgb_to_linear(v)
+    return np.asarray(v, dtype=np.float32).reshape(a.shape)
 
 
 def _decode_curve(x) -> np.ndarray:
-    import colour
-
-    return np.asarray(colour.cctf_decoding(_clean(x), function="sRGB"), dtype=np.float32)
+    return _curve(x, encode=False)
 
 
 @lru_cache(maxsize=2)
@@ -66,7 +76,7 @@ def _code_table(top: int) -> np.ndarray:
 def decode_srgb(x) -> np.ndarray:
     """Linear values of sRGB-encoded values in [0, 1] (clipped first; NaN reads as 0).
 
-    The inverse of :func:`encode_srgb` (colour-science's IEC 61966-2-1 curve).  Values that
+    The inverse of :func:`encode_srgb` (the IEC 61966-2-1 curve).  Values that
     are all 8- or 16-bit codes (``k / 255`` or ``k / 65535`` in float32, as :func:`read_png`
     makes them) are looked up in the curve's table of those codes: the same values, without
     evaluating the curve per pixel.

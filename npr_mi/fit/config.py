@@ -121,9 +121,10 @@ class FitConfig:
     """Factor applied to every learning rate at each new grid stage."""
     step_scale: float = 1.0
     """Longest ray-marching segment, in voxels of the current stage.  One voxel in ``default``
-    (against 0.75: at most 0.1 dB and 0.1° on the tuning scenes, 13–23 % less fit time); 0.75
-    in ``fast``, whose last grid is coarse (a 32³ sphere fit's silhouette IoU falls from 0.92
-    to 0.89 at one voxel), in ``quality`` and in the frozen baselines."""
+    (against 0.75: at most 0.1 dB and 0.1° on the tuning scenes, 13–23 % less fit time) and in
+    ``fast``, whose 100 + 100 steps at one voxel still score above ``baseline-fast`` (150 + 150 at
+    0.75) on every scene but fandisk's albedo (−0.15 dB); 0.75 in ``quality`` and in the frozen
+    baselines."""
     sigma_init: float = 40.0
     """Density given to the visual hull at initialisation, in reference units: per unit length
     of the world rescaled so that the field box's largest side is 2.12 (:mod:`npr_mi.field.units`).
@@ -359,14 +360,14 @@ PRESET_TABLE = {
     "resolutions":          ((32, 64),      (32, 64, 128),     (32, 64, 128), (32, 64, 128), (32, 64)),
     "box":                  ("aspect",      "aspect",          "aspect", "cube", "cube"),
     "rays_in_support":      (True,          True,              True, False, False),
-    "iterations":           ((150, 150),    (200, 250, 250),   (300, 400, 600), (200, 250, 250), (150, 150)),
+    "iterations":           ((100, 100),    (200, 250, 250),   (300, 400, 600), (200, 250, 250), (150, 150)),
     "batch_rays":           (4096,          8192,              16384, 8192, 4096),
     "lr_sigma":             (4.0,           4.0,               4.0, 4.0, 4.0),
     "lr_albedo":            (0.02,          0.02,              0.02, 0.02, 0.02),
     "lr_roughness":         (0.02,          0.02,              0.02, 0.02, 0.02),
     "lr_light":             (0.02,          0.02,              0.02, 0.02, 0.02),
     "lr_decay_per_stage":   (0.5,           0.5,               0.5, 0.5, 0.5),
-    "step_scale":           (0.75,          1.0,               0.75, 0.75, 0.75),
+    "step_scale":           (1.0,           1.0,               0.75, 0.75, 0.75),
     "sigma_init":           (40.0,          40.0,              40.0, 40.0, 40.0),
     "hull_threshold":       (0.5,           0.5,               0.5, 0.5, 0.5),
     "hull_carve":           (True,          True,              True, True, True),
@@ -388,7 +389,7 @@ PRESET_TABLE = {
     "sh_degree":            (2,             2,                 2, 2, 2),
     "fit_sun":              (True,          True,              True, True, True),
     "light_init":           ("data",        "data",            "data", 'data', 'data'),
-    "tv_every":             (1,             4,                 4, 4, 1),
+    "tv_every":             (4,             4,                 4, 4, 1),
     "plateau":              (0.0,           0.0,               0.0, 0.0, 0.0),
     "plateau_window":       (40,            40,                40, 40, 40),
     "frozen":               ((),            (),                (), (), ()),
