@@ -18,7 +18,7 @@ Writes ``benchmarks/results/band.json`` (after every scene) and ``band.png``.
 Usage::
 
     python benchmarks/band.py [--scenes bricks spot fandisk primitives] [--held-out truss cow]
-        [--data-dir /work/data45] [--out-dir out/bench_band] [--preset default] [--reuse]
+        [--data-dir out/data] [--out-dir out/bench_band] [--preset default] [--reuse]
 """
 from __future__ import annotations
 

@@ -69,10 +69,11 @@ PHASES = ("setup", "data", "refresh", "forward", "loss", "backward", "tv", "adam
 
 
 def _default_dataset() -> str:
-    for c in ("/work/data/spot", str(ROOT / "out" / "demo_base" / "dataset")):
+    cands = (str(ROOT / "out" / "data" / "spot"), str(ROOT / "out" / "demo_base" / "dataset"))
+    for c in cands:
         if Path(c, "transforms_train.json").exists():
             return c
-    return "/work/data/spot"
+    return cands[0]
 
 
 def parse_args(argv=None):

@@ -3,7 +3,7 @@
 #
 #   benchmarks/gpu_check.sh [DATASET] [OUTDIR]
 #
-# DATASET  a NeRF-layout dataset (default: /work/data/spot, else out/demo_base/dataset)
+# DATASET  a NeRF-layout dataset (default: out/data/spot, else out/demo_base/dataset)
 # OUTDIR   results folder (default: benchmarks/results/gpu)
 #
 # Writes, under OUTDIR:
@@ -31,7 +31,7 @@ if [ "$#" -gt 2 ]; then
 fi
 DS="${1:-}"
 if [ -z "$DS" ]; then
-  for c in /work/data/spot "$ROOT/out/demo_base/dataset"; do
+  for c in "$ROOT/out/data/spot" "$ROOT/out/demo_base/dataset"; do
     if [ -f "$c/transforms_train.json" ]; then DS="$c"; break; fi
   done
 fi

@@ -18,7 +18,7 @@ Writes ``benchmarks/results/lights.json`` and ``lights.png`` (bars per scene: kn
 
 Usage::
 
-    python benchmarks/lights.py [--scenes spot cow] [--preset default] [--data-dir /work/data]
+    python benchmarks/lights.py [--scenes spot cow] [--preset default] [--data-dir out/data]
         [--out-dir out/bench_lights] [--eval-views N] [--iterations N,N,N] [--modes known hidden]
         [--reuse] [--config CONFIG.json --results OTHER.json --out-dir OTHER]
 """
@@ -136,7 +136,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=None, metavar="CONFIG.json",
                     help="JSON object of FitConfig fields overriding the preset's (as `npr-mi fit --config`); "
                          "give --results and --out-dir of their own")
-    ap.add_argument("--data-dir", default="/work/data", help="folder of the datasets (default %(default)s)")
+    ap.add_argument("--data-dir", default=str(ROOT / "out" / "data"), help="folder of the datasets (default %(default)s)")
     ap.add_argument("--out-dir", default=str(ROOT / "out" / "bench_lights"), help="fitted fields go here")
     ap.add_argument("--eval-views", type=int, default=None, help="evaluate on the first N test views (default all)")
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES,

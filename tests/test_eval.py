@@ -119,3 +119,24 @@ def test_field_fit_plugin_renders_a_fit_file_with_mi_render(tiny):
     assert np.abs(img - ref).mean() < 0.02  # jittered samples vs midpoints: same picture
     np.testing.assert_allclose(img[[0, 0, -1, -1], [0, -1, 0, -1]], 1.0, atol=1e-6)  # white background
     assert np.abs(img[alpha < 0.01] - 1.0).mean() < 0.01  # (sub-pixel samples may graze the object)
+
+
+def test_fit_verb_reads_no_ground_truth(tiny, tmp_path):
+    """`npr-mi fit` loads the training views without their ground-truth layers: a dataset whose
+    training ground truth is gone still fits, while `eval` on that split names the missing file."""
+    import shutil
+
+    ds, _, _ = tiny
+    copy = tmp_path / "ds"
+    shutil.copytree(ds, copy)
+    frames = json.loads((copy / "transforms_train.json").read_text())["frames"]
+    gone = [copy / fr["gt"] for fr in frames if "gt" in fr]
+    assert gone
+    for p in gone:
+        p.unlink()
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"resolutions": [8], "iterations": [2], "batch_rays": 256, "refine_iterations": 0}))
+    out = tmp_path / "f.npz"
+    assert main(["--quiet", "fit", str(copy), str(out), "--preset", "fast", "--config", str(cfg)]) == 0
+    assert load_field(out).sigma.shape == (8, 8, 8)
+    assert main(["--quiet", "eval", str(out), str(copy), "--split", "train"]) == 2
