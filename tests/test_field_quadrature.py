@@ -79,6 +79,21 @@ def test_segments_tile_the_chord_and_absorb_composites():
     assert tr[0] == pytest.approx(np.exp(-0.5), rel=1e-6) and w[0] == pytest.approx(0.5 * (1 - np.exp(-0.5)), rel=1e-6)
 
 
+def test_a_chord_of_whole_steps_keeps_its_count_under_rounding():
+    """A chord of exactly m steps gets m segments whether rounding makes it a little longer or
+    shorter (at a one-voxel step an axis-aligned ray through the box is such a chord; the same
+    scene moved or scaled otherwise fitted with another quadrature); a chord a hundredth of a
+    step longer gets m + 1."""
+    step = 2.0 / 32  # one voxel of a 32³ grid over [-1, 1]
+    m = np.array([1.0, 7.0, 32.0, 55.0])
+    for rel in (-3e-7, 0.0, 3e-7):  # float32 rounding of box entry and exit points
+        n, delta = segments(mi.Float(0.0), mi.Float(m * step * (1 + rel)), mi.Bool(True), step)
+        np.testing.assert_array_equal(np.asarray(n), m)
+        np.testing.assert_allclose(np.asarray(delta), step, rtol=1e-6)
+    n, _ = segments(mi.Float(0.0), mi.Float((m + 0.01) * step), mi.Bool(True), step)
+    np.testing.assert_array_equal(np.asarray(n), m + 1)
+
+
 def test_ray_box_helpers_agree():
     _, _, _, o, d = _rays(500, seed=4)
     d[:5, 0] = 0.0  # axis-parallel directions
