@@ -123,7 +123,7 @@ class FitConfig:
     """Longest ray-marching segment, in voxels of the current stage.  One voxel in ``default``
     (against 0.75: at most 0.1 dB and 0.1° on the tuning scenes, 13–23 % less fit time) and in
     ``fast``, whose 100 + 100 steps at one voxel still score above ``baseline-fast`` (150 + 150 at
-    0.75) on six scenes but fandisk's albedo (−0.2 dB); 0.75 in ``quality`` and in the frozen
+    0.75) on six scenes but fandisk's albedo (0.2–0.3 dB lower); 0.75 in ``quality`` and in the frozen
     baselines."""
     sigma_init: float = 40.0
     """Density given to the visual hull at initialisation, in reference units: per unit length
