@@ -119,6 +119,8 @@ class Timers:
         self._orig = {k: getattr(loop, k) for k in ("Rays", "visual_hull", "begin_stage", "step")}
 
     def __enter__(self):
+        import drjit as dr
+
         loop, orig, t = self.loop, self._orig, self.t
         cur = {"st": None}
 
@@ -138,8 +140,6 @@ class Timers:
             return st, params
 
         def step(st, it):
-            import drjit as dr
-
             t0 = time.perf_counter()
             r = orig["step"](st, it)
             dr.sync_thread()  # the step returns before its kernels have run: wait for them

@@ -53,22 +53,18 @@ def _curve(x, encode: bool) -> np.ndarray:
     import drjit as dr
     import mitsuba as mi
 
-    a = _clean(x)
+    a = _clean(x)  # clipped to [0, 1] already
     if a.size == 0:
         return a.astype(np.float32)
     v = mi.Float64(np.ascontiguousarray(a.ravel()))  # float64, as the values are rounded once, to float32
-    v = dr.linear_to_srgb(v) if encode else dr.srgb_to_linear(v)
+    v = dr.linear_to_srgb(v, clip=False) if encode else dr.srgb_to_linear(v, clip=False)
     return np.asarray(v, dtype=np.float32).reshape(a.shape)
-
-
-def _decode_curve(x) -> np.ndarray:
-    return _curve(x, encode=False)
 
 
 @lru_cache(maxsize=2)
 def _code_table(top: int) -> np.ndarray:
     """The linear values of the codes ``k / top``, k = 0 … top (read-only)."""
-    t = _decode_curve(np.arange(top + 1, dtype=np.float32) / np.float32(top))
+    t = _curve(np.arange(top + 1, dtype=np.float32) / np.float32(top), encode=False)
     t.flags.writeable = False
     return t
 
@@ -87,7 +83,7 @@ def decode_srgb(x) -> np.ndarray:
             q = np.rint(a * np.float32(top))
             if np.array_equal(q / np.float32(top), a):  # False wherever a is NaN or out of range
                 return _code_table(top)[q.astype(np.int64)]
-    return _decode_curve(a)
+    return _curve(a, encode=False)
 
 
 def _colour_channels(shape) -> int:
