@@ -11,7 +11,8 @@ phases are told apart by wrapping, from here, the objects a stage holds:
   launches per step and the
   kernel compile time (``codegen_time + backend_time`` of every launch; with ``--cache cold``,
   the default, the kernel cache starts empty, as in a first fit);
-* **pass B (attributed)**: the same steps with ``dr.JitFlag.LaunchBlocking`` and a
+* **pass B (attributed)**: the same steps, traced every time (``fit_field(freeze=False)``:
+  the hooks below run in Python), with ``dr.JitFlag.LaunchBlocking`` and a
   ``dr.eval``/``dr.sync_thread`` at every phase boundary — ``integrator.march`` (primal:
   *forward*; adjoint: *backward*), the ray losses between them (*loss*), the grid regularisers
   and the finite check of the gradients before ``opt.step`` (*tv*, "TV+finite": full-grid passes), ``opt.step`` (*adam*), the projection and re-binding after it
@@ -549,7 +550,10 @@ def run_pass(args, attribute: bool):
     dr.kernel_history_clear()
     t0 = time.perf_counter()
     try:
-        loop.fit_field(data, cfg, seed=0, desc="profile " + ("attributed" if attribute else "plain"))
+        # the attributed pass traces every step (its hooks run in Python); the plain pass
+        # replays frozen steps, as a fit does
+        loop.fit_field(data, cfg, seed=0, desc="profile " + ("attributed" if attribute else "plain"),
+                       freeze=not attribute)
     finally:
         restore()
         dr.set_flag(dr.JitFlag.LaunchBlocking, False)

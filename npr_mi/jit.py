@@ -45,6 +45,9 @@ def upload(a, cls=None, dtype=np.float32):
         The element type of the upload (float32 for float classes, uint32 for
         ``mi.UInt32``, bool for ``mi.Bool``).
     """
+    if dr.flag(dr.JitFlag.FreezingScope):  # a frozen function cannot record a host upload
+        raise RuntimeError("upload: numpy data cannot enter a frozen function; pass it as an input "
+                           "(see npr_mi.jit.constant)")
     cls = mi.Float if cls is None else cls
     a = np.asarray(a, dtype=dtype)
     if cls is mi.TensorXf:
@@ -55,6 +58,32 @@ def upload(a, cls=None, dtype=np.float32):
         a = a.reshape(-1, 3)
         return cls(*(upload(a[:, i], dr.value_t(cls), dtype) for i in range(3)))
     return cls(aligned(a.reshape(-1)))
+
+
+_CONSTANTS: dict = {}
+
+
+def constant(key, make, cls=None, dtype=np.float32):
+    """The upload of ``make()`` (an array, or a tuple of arrays), made once per ``key`` and variant.
+
+    Kernels that run every step look their fixed tables up here rather than upload them
+    anew; a frozen function (:func:`drjit.freeze`) must in any case receive them as inputs,
+    which :func:`constants` provides.  ``cls`` and ``dtype`` are as in :func:`upload`.
+    """
+    k = (mi.variant(), key)
+    hit = _CONSTANTS.get(k)
+    if hit is None:
+        a = make()
+        hit = _CONSTANTS[k] = (tuple(upload(x, cls, dtype) for x in a) if isinstance(a, (tuple, list))
+                               else upload(a, cls, dtype))
+    return hit
+
+
+def constants() -> dict:
+    """The tables :func:`constant` holds for the current variant (the state a frozen step reads
+    them from)."""
+    v = mi.variant()
+    return {k: t for k, t in _CONSTANTS.items() if k[0] == v}
 
 
 #: Vectors whose largest component is below this are treated as zero.

@@ -50,6 +50,61 @@ def test_one_thread_fit_is_bit_identical(data, tmp_path):
     assert not np.array_equal(a.params["sigma"], c.params["sigma"])
 
 
+@pytest.mark.parametrize("hidden", [False, True], ids=["known-lights", "hidden-lights"])
+def test_frozen_steps_replay_the_traced_steps_bit_for_bit(data, hidden, monkeypatch):
+    """From a stage's second step on, a step replays recorded kernels (``dr.freeze``) instead of
+    being traced: on one thread the fit equals one traced at every step, bit for bit, through grid,
+    band and refinement stages, TV and plain steps, shadow refreshes and (lights hidden) the light
+    parameters and terms; and the step's body is traced a few times per stage, not once per step."""
+    from dataclasses import replace
+
+    from npr_mi.fit import loop
+
+    d = replace(data, lights=()) if hidden else data
+    cfg = _tiny(iterations=(6, 6), band_factor=2, band_iterations=6, refine_iterations=4, tv_every=2,
+                shadow_refresh=3, band_albedo=True)
+    traced = []
+    body = loop._step_on_device
+    monkeypatch.setattr(loop, "_step_on_device", lambda *a: traced.append(a[-1]) or body(*a))
+    n = dr.thread_count()
+    dr.set_thread_count(1)
+    try:
+        a = fit_field(d, cfg, seed=5, freeze=False)
+        every = list(traced)
+        traced.clear()
+        b = fit_field(d, cfg, seed=5, freeze=True)
+    finally:
+        dr.set_thread_count(n)
+    steps = 6 + 6 + 6 + 4
+    assert len(every) == steps
+    assert 4 * 2 <= len(traced) <= 4 * 3, traced  # per stage: step 0, then a recording per TV variant
+    assert set(a.params) == set(b.params) and ("env" in a.params) == hidden
+    for k in a.params:
+        assert np.array_equal(a.params[k], b.params[k]), k
+    assert [s["loss"] for s in a.stats] == [s["loss"] for s in b.stats]
+
+
+def test_numpy_uploads_inside_a_frozen_function_are_a_clear_error_and_tables_are_its_inputs():
+    """A frozen function cannot record a host upload (Dr.Jit would abort the process): ``upload``
+    refuses with a Python error naming the way out, and a :func:`~npr_mi.jit.constant` table
+    made outside reaches a frozen function through ``state_fn`` and is the same object per key."""
+    from npr_mi.jit import constant, constants, upload
+
+    f = dr.freeze(lambda x: x + upload(np.ones(3)))
+    with pytest.raises(RuntimeError) as e:
+        f(mi.Float([1.0, 2.0, 3.0]))
+    chain, err = [], e.value
+    while err is not None:
+        chain.append(str(err))
+        err = err.__cause__
+    assert any("numpy data cannot enter a frozen function" in m for m in chain), chain
+    t = constant(("test-table", 3), lambda: np.arange(3.0))
+    assert constant(("test-table", 3), lambda: np.zeros(3)) is t  # made once per key
+    g = dr.freeze(lambda x: x + constant(("test-table", 3), None), state_fn=lambda x: constants())
+    for _ in range(3):  # recorded, then replayed
+        assert np.array_equal(np.array(g(mi.Float([1.0, 1.0, 1.0]))), [1.0, 2.0, 3.0])
+
+
 def test_hull_carving_keeps_sigma_inside_the_dilated_hull(data):
     cfg = _tiny(iterations=(4, 4), lr_sigma=40.0)
     res = fit_field(data, cfg, seed=0)
@@ -294,9 +349,10 @@ def test_l1_albedo_tv_is_not_used_where_density_is_fitted(data, monkeypatch):
 
     monkeypatch.setattr(losses, "total_variation", counting)
     w = LossWeights(tv_albedo_l1=1.0)
-    fit_field(data, _tiny(resolutions=(16,), iterations=(4,), tv_every=1, refine_iterations=0, weights=w))
+    cfg = _tiny(resolutions=(16,), iterations=(4,), tv_every=1, refine_iterations=0, weights=w)
+    fit_field(data, cfg, freeze=False)  # every step traced: one call per step that evaluates it
     assert calls == []
-    fit_field(data, _tiny(resolutions=(16,), iterations=(4,), tv_every=1, refine_iterations=3, weights=w))
+    fit_field(data, cfg.replace(refine_iterations=3), freeze=False)
     assert len(calls) == 3
 
 

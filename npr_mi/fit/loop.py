@@ -20,7 +20,8 @@ Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
    sums only the voxel pairs touching those texels — the same values and σ gradients as
    over the whole chord and grid.  The steps run with local gradient reductions
    (:func:`npr_mi.jit.local_scatter_reductions`), so that every grid stage marches with the
-   same two compiled kernels;
+   same two compiled kernels.  From a stage's second step on, a step replays the kernels it
+   recorded (:func:`drjit.freeze`) instead of tracing them anew in Python;
 4. a checkpoint (atomic) of the stage result.
 
 After the grid stages, the band stage (``band_factor`` > 0, as in the default preset;
@@ -46,11 +47,12 @@ within a tolerance (about 1e-3 relative on the grids of the tests).
 """
 from __future__ import annotations
 
+import gc
 import hashlib
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import drjit as dr
@@ -62,7 +64,7 @@ from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.occupancy import rays_meeting_cells, sample_support
 from ..field.shading_model import ShadingModel
-from ..jit import local_scatter_reductions, order_by_count, upload as upload_array
+from ..jit import constants, local_scatter_reductions, order_by_count, upload as upload_array
 from ..utils import grid_text, note, progress
 from . import losses
 from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
@@ -146,6 +148,10 @@ class Stage:
     ``None`` when no atlas is fitted (no band, or a refinement with σ's residual fixed)."""
     kind: str = "grid"
     """``grid``, ``band`` or ``refine``."""
+    freeze: bool = False
+    """Replay the steps after the first as frozen functions (:func:`_frozen_step`)."""
+    frozen: object = None
+    """The two frozen steps (with and without TV), made at the stage's second step."""
     density_scale: float = 1.0
     """``k`` of the data's box (:func:`~npr_mi.fit.hull.density_scale`): σ's gradient reaches
     Adam times ``k`` (the gradient of σ in reference units), so that Adam's ε acts alike at
@@ -336,6 +342,11 @@ def step(st: Stage, it: int) -> tuple:
     Nothing in a step reads the device back (the rays are ordered by sample count on the
     device too), so the host traces the next kernels while the last ones still run.
 
+    The batch is drawn, and the shadow grids and the support set are refreshed, in Python;
+    the rest (:func:`_step_on_device`) is traced at step 0 and, with :attr:`Stage.freeze`,
+    replayed from then on without tracing (:func:`_frozen_step`): the same kernels on the
+    same inputs, so one-thread fits stay bit-identical with or without it.
+
     Returns
     -------
     loss : mi.Float
@@ -344,7 +355,7 @@ def step(st: Stage, it: int) -> tuple:
     mse : mi.Float
         Mean squared colour error of the batch (for the training PSNR), likewise.
     """
-    cfg, w, opt, model = st.cfg, st.cfg.weights, st.opt, st.model
+    cfg, model = st.cfg, st.model
     B = int(cfg.batch_rays)
     idx, jit = st.rays.draw(st.seed, st.index, it, B, pool=st.pool)
     o, d, target, alpha = st.rays.batch(idx)
@@ -353,6 +364,56 @@ def step(st: Stage, it: int) -> tuple:
         model.refresh_shadows(cfg.light_grid_res)
     if it == 1 and st.support is not None:  # σ projected into the carve by step 0
         st.integrator.set_support(st.support)
+    tv = it % cfg.tv_every == 0
+    if st.freeze and it > 0:  # step 0 is traced: it makes the tables that later steps read (jit.constant)
+        frozen = _frozen_step(st, tv)
+        collect = gc.isenabled()
+        gc.disable()  # garbage freed while a step is recorded may hold numpy memory: unrecordable
+        try:
+            return frozen(o, d, target, alpha, jitter)
+        finally:
+            if collect:
+                gc.enable()
+    return _step_on_device(st, o, d, target, alpha, jitter, tv)
+
+
+def _frozen_step(st: Stage, tv: bool):
+    """The stage's :func:`_step_on_device` with (``tv=True``) or without TV, frozen (:func:`drjit.freeze`).
+
+    Its inputs are the batch and, through ``state_fn``, every Dr.Jit array the step reads or
+    replaces (:func:`_step_state`); a step then replays the recorded kernels instead of
+    tracing them.  The stage object itself is no input, so what it holds in Python (the
+    frozen functions among it) stays out of the recordings' keys.  Every input is opaque
+    (``auto_opaque=False``): one recording per variant and stage, where inputs that are
+    literals at the first call and change later would cost a second one.
+    """
+    if st.frozen is None:
+        st.frozen = {v: dr.freeze(lambda *a, v=v: _step_on_device(st, *a, v),
+                                  state_fn=lambda *a: _step_state(st), warn_after=4, auto_opaque=False)
+                     for v in (False, True)}
+    return st.frozen[tv]
+
+
+def _step_state(st: Stage) -> tuple:
+    """What a frozen step reads and writes besides its batch: the stage's arrays, the model's, the
+    field's and the integrator's attributes, and the tables of :func:`npr_mi.jit.constant`."""
+    own = {f.name: getattr(st, f.name) for f in fields(st) if f.name not in _NOT_STATE}
+    return own, vars(st.model), vars(st.model.field), vars(st.integrator), constants()
+
+
+#: Stage attributes that are no state of a frozen step (objects traversed on their own, Python only).
+_NOT_STATE = ("frozen", "model", "integrator", "rays", "cfg")
+
+
+def _step_on_device(st: Stage, o, d, target, alpha, jitter, tv: bool) -> tuple:
+    """The part of :func:`step` that only launches kernels: the batch ``(o, d, target, alpha,
+    jitter)`` in, the scheduled ``(loss, mse)`` out; TV terms when ``tv``."""
+    cfg, w, opt, model = st.cfg, st.cfg.weights, st.opt, st.model
+    B = int(cfg.batch_rays)
+    if dr.flag(dr.JitFlag.FreezingScope):
+        # a frozen function receives its inputs as new variables: textures bound to the
+        # parameters outside would no longer carry their gradients, so bind them here
+        model.set_params({k: opt[k] for k in opt.keys()}, sanitized=True)
     # primal march over the samples that can hold density, then the loss on the ray
     # values and its adjoints δL, δA
     with dr.suspend_grad():
@@ -389,7 +450,7 @@ def step(st: Stage, it: int) -> tuple:
                             δN=δN, k_range=(k_lo, k_end))
     # grid regularisers (total variation every tv_every-th step with tv_every× the weight)
     reg = []
-    if it % cfg.tv_every == 0:
+    if tv:
         if w.tv_sigma > 0 and "sigma" in opt:
             reg.append((cfg.tv_every * w.tv_sigma) * losses.total_variation(opt["sigma"], st.tv_pairs))
         if w.tv_albedo > 0 and "albedo" in opt:
@@ -492,7 +553,7 @@ def plateaued(losses_: list, rel: float, window: int) -> bool:
 def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
               checkpoint: str | os.PathLike | None = None, resume: bool = False,
               specular: bool | None = None, callback=None, stop_after_stage: int | None = None,
-              desc: str = "fit") -> FitResult:
+              desc: str = "fit", freeze: bool = True) -> FitResult:
     """Fit a field to ``data`` (see the module docstring for the stages).
 
     Reproducible: with ``dr.set_thread_count(1)`` the same data, config and seed give a
@@ -519,6 +580,9 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         Stop after this stage (used to test resuming).
     desc : str
         Progress bar label.
+    freeze : bool
+        Replay each stage's steps as frozen functions (:func:`drjit.freeze`, see :func:`step`)
+        instead of tracing every step; the results are the same.
     """
     cfg = config if config is not None else make_preset("default")
     if not isinstance(cfg, FitConfig):
@@ -556,6 +620,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
     for index in range(start, n_stages):
         t_stage = time.perf_counter()
         st, params = begin_stage(index, params, data, cfg, model, integ, rays, hull, seed)
+        st.freeze = bool(freeze)
         losses_, mses = [], []
         grid = [int(n) for n in params["sigma"].shape[2::-1]]  # (X, Y, Z) voxels of the dense grids
         bar = progress(range(st.iterations), desc=f"{desc} {grid_text(st.resolution, grid)}"
@@ -578,6 +643,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
             if not last and plateaued(losses_, cfg.plateau, cfg.plateau_window):
                 break
         bar.close()
+        st.frozen = None  # its recordings refer to the stage: free them with it
         params = st.params_numpy(params)
         seconds = time.perf_counter() - t_stage
         tail = mses[-max(1, min(20, len(mses))):] if mses else [float("nan")]

@@ -59,7 +59,7 @@ import numpy as np
 
 from ..field.normals import blurred_occupancy
 from ..field.sh import sh_basis, sh_count
-from ..jit import upload
+from ..jit import constant, upload
 
 #: Opacity clip of :func:`opacity_entropy` (keeps ``log`` and its derivative finite).
 ENTROPY_EPS = 1e-4
@@ -107,12 +107,13 @@ def _inv_scale(v: mi.Float) -> mi.Float:
 def env_negativity(env: mi.Float, degree: int, n_dirs: int = ENV_DIRECTIONS) -> mi.Float:
     """Mean over ``n_dirs`` directions of ``Σ_c min(L_c(ω), 0)²``, ``L`` the SH radiance (one value)."""
     K = _check_env(env, degree)
-    basis = sh_basis(fibonacci_sphere(n_dirs), degree)  # K arrays (n_dirs,)
+    basis = constant(("sh_basis", n_dirs, degree),  # K arrays (n_dirs,)
+                     lambda: tuple(sh_basis(fibonacci_sphere(n_dirs), degree)))
     total = mi.Float(0.0)
     for c in range(3):
         L = mi.Float(0.0)
         for k in range(K):
-            L = L + _env_coeff(env, k, c) * upload(basis[k])
+            L = L + _env_coeff(env, k, c) * basis[k]
         total = total + dr.mean(dr.square(dr.minimum(L, 0.0)))
     return total
 
