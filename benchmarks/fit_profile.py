@@ -551,9 +551,9 @@ def run_pass(args, attribute: bool):
     t0 = time.perf_counter()
     try:
         # the attributed pass traces every step (its hooks run in Python); the plain pass
-        # replays frozen steps, as a fit does
+        # replays frozen steps where a fit does
         loop.fit_field(data, cfg, seed=0, desc="profile " + ("attributed" if attribute else "plain"),
-                       freeze=not attribute)
+                       freeze=False if attribute else "auto")
     finally:
         restore()
         dr.set_flag(dr.JitFlag.LaunchBlocking, False)

@@ -55,7 +55,8 @@ def test_frozen_steps_replay_the_traced_steps_bit_for_bit(data, hidden, monkeypa
     """From a stage's second step on, a step replays recorded kernels (``dr.freeze``) instead of
     being traced: on one thread the fit equals one traced at every step, bit for bit, through grid,
     band and refinement stages, TV and plain steps, shadow refreshes and (lights hidden) the light
-    parameters and terms; and the step's body is traced a few times per stage, not once per step."""
+    parameters and terms; the step's body is traced a few times per frozen stage, not once per
+    step; by default (``'auto'``) only the small grid stages are frozen."""
     from dataclasses import replace
 
     from npr_mi.fit import loop
@@ -73,15 +74,22 @@ def test_frozen_steps_replay_the_traced_steps_bit_for_bit(data, hidden, monkeypa
         every = list(traced)
         traced.clear()
         b = fit_field(d, cfg, seed=5, freeze=True)
+        frozen = list(traced)
+        traced.clear()
+        c = fit_field(d, cfg, seed=5)  # 'auto': the grid stages (8³, 16³) frozen, band and refinement traced
     finally:
         dr.set_thread_count(n)
     steps = 6 + 6 + 6 + 4
     assert len(every) == steps
-    assert 4 * 2 <= len(traced) <= 4 * 3, traced  # per stage: step 0, then a recording per TV variant
-    assert set(a.params) == set(b.params) and ("env" in a.params) == hidden
+    assert 4 * 2 <= len(frozen) <= 4 * 3, frozen  # per stage: step 0, then a recording per TV variant
+    assert 2 * 2 <= len(traced) - (6 + 4) <= 2 * 3, traced
+    assert set(a.params) == set(b.params) == set(c.params) and ("env" in a.params) == hidden
     for k in a.params:
         assert np.array_equal(a.params[k], b.params[k]), k
-    assert [s["loss"] for s in a.stats] == [s["loss"] for s in b.stats]
+        assert np.array_equal(a.params[k], c.params[k]), k
+    assert [s["loss"] for s in a.stats] == [s["loss"] for s in b.stats] == [s["loss"] for s in c.stats]
+    with pytest.raises(ValueError, match="freeze"):
+        fit_field(d, cfg, freeze="always")
 
 
 def test_numpy_uploads_inside_a_frozen_function_are_a_clear_error_and_tables_are_its_inputs():

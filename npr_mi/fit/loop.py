@@ -525,6 +525,12 @@ def _step_on_device(st: Stage, o, d, target, alpha, jitter, tv: bool) -> tuple:
     return out
 
 
+#: Largest dense grid (cells) whose stage replays frozen steps with ``fit_field(freeze='auto')``.
+#: Measured on spot, 2 CPU cores, ms per step traced → frozen: 32³ 10.2 → 8.5 (``fast``),
+#: 64³ 34.9 → 32.5; at 128³ and in the band stage the steps are kernel-bound (76 → 78 ms,
+#: band stage +0.3 to +1.7 s of 26–30 s with its recordings), so larger stages trace.
+FREEZE_MAX_CELLS = 64 ** 3
+
 #: Steps between two reads of the fit's losses (each read waits for the device).
 READ_EVERY = 10
 
@@ -553,7 +559,7 @@ def plateaued(losses_: list, rel: float, window: int) -> bool:
 def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
               checkpoint: str | os.PathLike | None = None, resume: bool = False,
               specular: bool | None = None, callback=None, stop_after_stage: int | None = None,
-              desc: str = "fit", freeze: bool = True) -> FitResult:
+              desc: str = "fit", freeze: bool | str = "auto") -> FitResult:
     """Fit a field to ``data`` (see the module docstring for the stages).
 
     Reproducible: with ``dr.set_thread_count(1)`` the same data, config and seed give a
@@ -580,10 +586,14 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         Stop after this stage (used to test resuming).
     desc : str
         Progress bar label.
-    freeze : bool
-        Replay each stage's steps as frozen functions (:func:`drjit.freeze`, see :func:`step`)
-        instead of tracing every step; the results are the same.
+    freeze : bool or 'auto'
+        Replay a stage's steps as frozen functions (:func:`drjit.freeze`, see :func:`step`)
+        instead of tracing every step: ``True`` in every stage, ``False`` in none, ``'auto'`` in
+        the grid stages of at most :data:`FREEZE_MAX_CELLS` cells, whose steps are short enough
+        for the tracing to matter.  The results are the same.
     """
+    if freeze not in (True, False, "auto"):
+        raise ValueError(f"freeze: expected True, False or 'auto', got {freeze!r}")
     cfg = config if config is not None else make_preset("default")
     if not isinstance(cfg, FitConfig):
         raise ValueError(f"config: expected a FitConfig, got {type(cfg).__name__}")
@@ -620,7 +630,8 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
     for index in range(start, n_stages):
         t_stage = time.perf_counter()
         st, params = begin_stage(index, params, data, cfg, model, integ, rays, hull, seed)
-        st.freeze = bool(freeze)
+        st.freeze = freeze is True or (freeze == "auto" and st.kind == "grid"
+                                       and int(np.prod(params["sigma"].shape[:3])) <= FREEZE_MAX_CELLS)
         losses_, mses = [], []
         grid = [int(n) for n in params["sigma"].shape[2::-1]]  # (X, Y, Z) voxels of the dense grids
         bar = progress(range(st.iterations), desc=f"{desc} {grid_text(st.resolution, grid)}"
