@@ -20,8 +20,9 @@ Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
    sums only the voxel pairs touching those texels — the same values and σ gradients as
    over the whole chord and grid.  The steps run with local gradient reductions
    (:func:`npr_mi.jit.local_scatter_reductions`), so that every grid stage marches with the
-   same two compiled kernels.  From a stage's second step on, a step replays the kernels it
-   recorded (:func:`drjit.freeze`) instead of tracing them anew in Python;
+   same two compiled kernels.  In the grid stages of at most :data:`FREEZE_MAX_CELLS` cells,
+   whose steps are short, a step from the second on replays the kernels recorded
+   (:func:`drjit.freeze`) instead of tracing them anew in Python;
 4. a checkpoint (atomic) of the stage result.
 
 After the grid stages, the band stage (``band_factor`` > 0, as in the default preset;
