@@ -236,6 +236,38 @@ def test_band_stage_starts_from_the_last_grid_stage(sphere_data):
     assert np.array(band.locate(pu, with_band.band_index())[0]).all()
 
 
+def test_the_band_stages_march_only_where_sigma_can_be_non_zero(sphere_data):
+    """The band and refinement stages march the cells of :func:`~npr_mi.fit.loop.band_support`
+    (with the dense σ's): on a fitted band σ is exactly 0 outside them, and they leave out cells
+    the bricks overlap (the bricks reach beyond the hull carve the residual lives in)."""
+    from npr_mi.field.occupancy import sample_support
+    from npr_mi.fit.hull import hull_mask, visual_hull
+    from npr_mi.fit.loop import band_support, fit_field
+    from npr_mi.fit.params import band_of, stage_shape
+
+    cfg = _band_cfg(refine_iterations=0)
+    res = fit_field(sphere_data, cfg, seed=0)
+    band, dense = band_of(res.params), res.params["sigma"][..., 0]
+    hull = visual_hull(sphere_data.cameras, sphere_data.mask_views(cfg.hull_threshold), sphere_data.bbox_min,
+                       sphere_data.bbox_max, stage_shape(sphere_data, max(64, cfg.resolutions[0])),
+                       cfg.hull_threshold, supersample=1)
+    f = band.shape[0] // dense.shape[0]
+    cells = band_support(band, hull_mask(hull, band.shape, dilate=2 * f), dense.shape)
+    support = sample_support(dense > 0) | cells
+    bricks = sample_support(dense > 0) | sample_support(band.cell_mask(dense.shape))
+    assert not (support & ~bricks).any() and (bricks & ~support).sum() > 0.05 * bricks.sum()
+    rng = np.random.default_rng(1)
+    P = rng.uniform(sphere_data.bbox_min, sphere_data.bbox_max, (200000, 3)).astype(np.float32)
+    sigma = np.array(res.field.eval_sigma(mi.Point3f(*(mi.Float(P[:, i]) for i in range(3)))))
+    lo, hi = np.asarray(sphere_data.bbox_min), np.asarray(sphere_data.bbox_max)
+    ijk = np.clip(((P - lo) / (hi - lo) * np.array(dense.shape[::-1])).astype(int), 0, np.array(dense.shape[::-1]) - 1)
+    inside = support[ijk[:, 2], ijk[:, 1], ijk[:, 0]]
+    assert (sigma[inside] > 0).mean() > 0.05  # the check sees density where it may be
+    assert np.all(sigma[~inside] == 0.0)
+    in_bricks_only = bricks[ijk[:, 2], ijk[:, 1], ijk[:, 0]] & ~inside
+    assert in_bricks_only.sum() > 1000  # ... and points the bricks alone would have marched
+
+
 def test_a_fit_with_a_band_is_finite_saved_and_resumes_bit_identically(sphere_data, tmp_path):
     from npr_mi.fit.loop import fit_field
     from npr_mi.metrics.image import mask_iou  # noqa: F401  (the metric the fit is scored with)

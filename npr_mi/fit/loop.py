@@ -34,7 +34,9 @@ band's σ is a residual on the dense σ that starts at 0 (so the stage starts fr
 last grid stage's field), marched with the dense grid's step and learnt at its own rate
 (``lr_band``); the copies of a texel in neighbouring bricks share one gradient
 (:func:`~npr_mi.field.band.consolidate`), σ is carved by the hull at the fine lattice, and TV
-acts on the pairs inside bricks.  Then an optional shading-refinement stage
+acts on the pairs inside bricks; its marches (and the refinement's) visit the cells where σ can
+be non-zero — around the dense σ's texels and the band's lattice points inside the carve
+(:func:`band_support`), not every cell a brick overlaps.  Then an optional shading-refinement stage
 (``refine_iterations``) freezes σ and shades with the field's normal grid (the band's own
 normals in its bricks, blurred by ``band_normal_blur``).  Learning rates are multiplied by
 ``lr_decay_per_stage`` at each grid stage; Adam state is reset at every stage, so a
@@ -233,17 +235,20 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     # σ went through the field's sanitiser above and after every step (projection)
     model.set_params({**fixed, **{k: opt[k] for k in opt.keys()}}, sanitized=True)
     carve = None
-    sigma_texels = params["sigma"][..., 0] > 0
+    dense_texels = sigma_texels = params["sigma"][..., 0] > 0
     support = None
     band = None
+    band_cells = None  # cells where σ's residual in the band can make σ non-zero
     if "band_index" in params:  # σ may be non-zero in the band's bricks too
         layout = band_of(params)
+        dilate = 2 * max(1, layout.shape[0] // shape[0])
+        fine = hull_mask(hull, layout.shape, dilate=dilate) if hull is not None else None
         if any(k.startswith("band_") for k in opt.keys()):  # steps update an atlas: their bookkeeping
-            band = _band_bookkeeping(layout, hull, band_base(params, data) if in_band else None,
-                                     dilate=2 * max(1, layout.shape[0] // shape[0]))
+            band = _band_bookkeeping(layout, fine, band_base(params, data) if in_band else None)
         sigma_texels = sigma_texels | layout.cell_mask(sigma_texels.shape)
+        band_cells = band_support(layout, fine, shape)
     if in_band:  # σ may grow in the band's bricks only (the dense σ is fixed)
-        stage_support = sample_support(sigma_texels)
+        stage_support = sample_support(dense_texels) | band_cells
     elif hull is not None and "sigma" in opt.keys():
         carve_np = hull_mask(hull, shape, dilate=2)
         carve = upload_array(carve_np[..., None], mi.TensorXf)
@@ -252,7 +257,8 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         stage_support = sample_support(carve_np | sigma_texels)
         support = sample_support(carve_np)
     elif "sigma" not in opt.keys():  # σ fixed: zero wherever its texels are
-        stage_support = sample_support(sigma_texels)
+        stage_support = (sample_support(sigma_texels) if band_cells is None
+                         else sample_support(dense_texels) | band_cells)
     else:  # σ free everywhere
         stage_support = None
     integrator.set_support(stage_support)
@@ -304,17 +310,38 @@ def rays_meeting(rays: Rays, support, bbox_min, bbox_max) -> np.ndarray | None:
     return None if keep.all() or not keep.any() else np.flatnonzero(keep)
 
 
-def _band_bookkeeping(band, hull, base=None, dilate: int = 4) -> dict:
+def band_support(band, fine, coarse_shape) -> np.ndarray:
+    """Cells of the dense ``coarse_shape`` grid where σ's residual in ``band`` can make σ non-zero.
+
+    The residual lives on the band's lattice points, and inside the hull carve ``fine`` (on
+    the band's lattice; ``None``: no carve) only: the cells are those whose fine cells a
+    trilinear lookup of such a point reaches (:func:`~npr_mi.field.occupancy.sample_support`
+    on the fine lattice), gathered onto the dense cells they lie in.  Without a carve, or on
+    a lattice that does not divide into the dense cells, every cell a brick overlaps.
+    Tighter than the bricks: a brick reaches up to a brick's width beyond the surface, and a
+    ray marched from there spends its first samples in empty space.
+    """
+    shape = tuple(int(n) for n in coarse_shape)
+    f = band.shape[0] // shape[0]
+    if fine is None or fine.shape != tuple(band.shape) or tuple(n * f for n in shape) != tuple(band.shape):
+        return sample_support(band.cell_mask(shape))
+    held = np.zeros(int(np.prod(band.shape)), bool)
+    held[band.lattice_index()[band.owned()]] = True
+    cells = sample_support(held.reshape(band.shape) & fine)
+    Z, Y, X = shape
+    return cells.reshape(Z, f, Y, f, X, f).any(axis=(1, 3, 5))
+
+
+def _band_bookkeeping(band, fine=None, base=None) -> dict:
     """Per-texel arrays of the band's atlases the steps need (see :attr:`Stage.band`); ``base``:
     the dense σ at the texels' lattice points (:func:`~npr_mi.fit.params.band_base`), which σ's
-    residual may not take below 0.  The hull carve is dilated by ``dilate`` lattice voxels: the
-    world width of the grid stages' 2-voxel dilation (a tighter carve would erase density the
-    grid stages put there, and the fit with it)."""
+    residual may not take below 0.  ``fine`` is the hull carve on the band's lattice (``None``:
+    no carve), dilated by the world width of the grid stages' 2-voxel dilation (a tighter carve
+    would erase density the grid stages put there, and the fit with it)."""
     owner = band.owner()
     lattice = band.lattice_index()
     carve = np.ones(owner.size, np.float32)
-    if hull is not None:
-        fine = hull_mask(hull, band.shape, dilate=dilate)
+    if fine is not None:
         if fine.shape == band.shape:
             carve = np.where(owner >= 0, fine.ravel()[lattice], 1.0).astype(np.float32)  # copies as owners
     out = {"owner": upload_array(np.where(owner < 0, 0, owner), mi.Int32, np.int32),
