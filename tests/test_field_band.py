@@ -239,7 +239,8 @@ def test_band_stage_starts_from_the_last_grid_stage(sphere_data):
 def test_the_band_stages_march_only_where_sigma_can_be_non_zero(sphere_data):
     """The band and refinement stages march the cells of :func:`~npr_mi.fit.loop.band_support`
     (with the dense σ's): on a fitted band σ is exactly 0 outside them, and they leave out cells
-    the bricks overlap (the bricks reach beyond the hull carve the residual lives in)."""
+    the bricks overlap (the bricks reach beyond the hull carve the residual lives in); with σ
+    fixed, the cells around the positive residual, fewer still."""
     from npr_mi.field.occupancy import sample_support
     from npr_mi.fit.hull import hull_mask, visual_hull
     from npr_mi.fit.loop import band_support, fit_field
@@ -266,6 +267,11 @@ def test_the_band_stages_march_only_where_sigma_can_be_non_zero(sphere_data):
     assert np.all(sigma[~inside] == 0.0)
     in_bricks_only = bricks[ijk[:, 2], ijk[:, 1], ijk[:, 0]] & ~inside
     assert in_bricks_only.sum() > 1000  # ... and points the bricks alone would have marched
+    # σ fixed (the refinement): around the dense σ and the positive residual only
+    fixed = sample_support(dense > 0) | band_support(band, band.to_dense("sigma", np.zeros(band.shape)) > 0,
+                                                     dense.shape)
+    assert not (fixed & ~support).any() and (support & ~fixed).any()
+    assert np.all(sigma[~fixed[ijk[:, 2], ijk[:, 1], ijk[:, 0]]] == 0.0)
 
 
 def test_a_fit_with_a_band_is_finite_saved_and_resumes_bit_identically(sphere_data, tmp_path):

@@ -246,7 +246,11 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         if any(k.startswith("band_") for k in opt.keys()):  # steps update an atlas: their bookkeeping
             band = _band_bookkeeping(layout, fine, band_base(params, data) if in_band else None)
         sigma_texels = sigma_texels | layout.cell_mask(sigma_texels.shape)
-        band_cells = band_support(layout, fine, shape)
+        if "band_sigma" in opt.keys() or "sigma" not in layout.grids:  # the residual may grow in the carve
+            band_cells = band_support(layout, fine, shape)
+        else:  # σ fixed: σ = clamp(dense + residual) is 0 away from the dense σ and the positive residual
+            band_cells = band_support(layout, layout.to_dense("sigma", np.zeros(layout.shape, np.float32)) > 0,
+                                      shape)
     if in_band:  # σ may grow in the band's bricks only (the dense σ is fixed)
         stage_support = sample_support(dense_texels) | band_cells
     elif hull is not None and "sigma" in opt.keys():
@@ -313,13 +317,15 @@ def rays_meeting(rays: Rays, support, bbox_min, bbox_max) -> np.ndarray | None:
 def band_support(band, fine, coarse_shape) -> np.ndarray:
     """Cells of the dense ``coarse_shape`` grid where σ's residual in ``band`` can make σ non-zero.
 
-    The residual lives on the band's lattice points, and inside the hull carve ``fine`` (on
-    the band's lattice; ``None``: no carve) only: the cells are those whose fine cells a
+    The residual lives on the band's lattice points, and can be positive only where ``fine``
+    (a mask of the band's lattice) says: inside the hull carve while it is fitted, where it is
+    positive once σ is fixed; ``None``: anywhere.  The cells are those whose fine cells a
     trilinear lookup of such a point reaches (:func:`~npr_mi.field.occupancy.sample_support`
-    on the fine lattice), gathered onto the dense cells they lie in.  Without a carve, or on
-    a lattice that does not divide into the dense cells, every cell a brick overlaps.
-    Tighter than the bricks: a brick reaches up to a brick's width beyond the surface, and a
-    ray marched from there spends its first samples in empty space.
+    on the fine lattice), gathered onto the dense cells they lie in; elsewhere σ =
+    clamp(dense σ + residual) is the dense σ or 0.  Without ``fine``, or on a lattice that
+    does not divide into the dense cells, every cell a brick overlaps.  Tighter than the
+    bricks: a brick reaches up to a brick's width beyond the surface, and a ray marched from
+    there spends its first samples in empty space.
     """
     shape = tuple(int(n) for n in coarse_shape)
     f = band.shape[0] // shape[0]
