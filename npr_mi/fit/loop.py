@@ -241,12 +241,15 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     band_cells = None  # cells where σ's residual in the band can make σ non-zero
     if "band_index" in params:  # σ may be non-zero in the band's bricks too
         layout = band_of(params)
-        dilate = 2 * max(1, layout.shape[0] // shape[0])
-        fine = hull_mask(hull, layout.shape, dilate=dilate) if hull is not None else None
-        if any(k.startswith("band_") for k in opt.keys()):  # steps update an atlas: their bookkeeping
+        fits_atlas = any(k.startswith("band_") for k in opt.keys())
+        grows = "band_sigma" in opt.keys() or "sigma" not in layout.grids  # the residual may grow in the carve
+        fine = None  # the hull carve on the band's lattice, as wide in the world as the grid stages' 2 voxels
+        if hull is not None and (fits_atlas or grows):
+            fine = hull_mask(hull, layout.shape, dilate=2 * max(1, layout.shape[0] // shape[0]))
+        if fits_atlas:  # steps update an atlas: their bookkeeping
             band = _band_bookkeeping(layout, fine, band_base(params, data) if in_band else None)
         sigma_texels = sigma_texels | layout.cell_mask(sigma_texels.shape)
-        if "band_sigma" in opt.keys() or "sigma" not in layout.grids:  # the residual may grow in the carve
+        if grows:
             band_cells = band_support(layout, fine, shape)
         else:  # σ fixed: σ = clamp(dense + residual) is 0 away from the dense σ and the positive residual
             band_cells = band_support(layout, layout.to_dense("sigma", np.zeros(layout.shape, np.float32)) > 0,
