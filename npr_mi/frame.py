@@ -77,6 +77,7 @@ def _frozen_aovs(field, names, step=None):
     import mitsuba as mi
 
     from .field.march import AOV_CHANNELS, march, pinhole_ray, resolve
+    from .jit import Frozen
 
     texs = field.textures()
     occ = field.occupancy_array()
@@ -93,7 +94,7 @@ def _frozen_aovs(field, names, step=None):
 
         while len(_FROZEN_AOVS) >= 4:
             _FROZEN_AOVS.pop(next(iter(_FROZEN_AOVS)))
-        hit = _FROZEN_AOVS[key] = (dr.freeze(fn), texs, occ)
+        hit = _FROZEN_AOVS[key] = (Frozen(fn), texs, occ)
     frozen = hit[0]
 
     def run(camera):

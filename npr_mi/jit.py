@@ -1,6 +1,7 @@
 """Dr.Jit helpers shared by every kernel: safe normalisation and numpy uploads that keep kernels cached."""
 from __future__ import annotations
 
+import gc
 from contextlib import contextmanager
 
 import drjit as dr
@@ -58,6 +59,33 @@ def upload(a, cls=None, dtype=np.float32):
         a = a.reshape(-1, 3)
         return cls(*(upload(a[:, i], dr.value_t(cls), dtype) for i in range(3)))
     return cls(aligned(a.reshape(-1)))
+
+
+class Frozen:
+    """:func:`drjit.freeze` of ``fn`` (keyword arguments as there), called with Python's garbage
+    collector paused.
+
+    Dr.Jit aborts the process when memory it maps from numpy is released while a frozen function
+    records (``enqueue_host_func(): this function cannot be recorded``), and a collection that
+    runs then may free such arrays from unrelated garbage.  Paused, the garbage waits for the
+    next collection outside.  ``n_recordings`` is the frozen function's.
+    """
+
+    def __init__(self, fn, **kw):
+        self.fn = dr.freeze(fn, **kw)
+
+    @property
+    def n_recordings(self) -> int:
+        return self.fn.n_recordings
+
+    def __call__(self, *args, **kw):
+        collect = gc.isenabled()
+        gc.disable()
+        try:
+            return self.fn(*args, **kw)
+        finally:
+            if collect:
+                gc.enable()
 
 
 _CONSTANTS: dict = {}

@@ -113,6 +113,26 @@ def test_numpy_uploads_inside_a_frozen_function_are_a_clear_error_and_tables_are
         assert np.array_equal(np.array(g(mi.Float([1.0, 1.0, 1.0]))), [1.0, 2.0, 3.0])
 
 
+def test_frozen_functions_run_with_the_garbage_collector_paused():
+    """A collection during a recording may free numpy memory Dr.Jit mapped, which aborts the
+    process: :class:`~npr_mi.jit.Frozen` pauses the collector in its calls (recording and replay)
+    and restores it after, also when the function raises."""
+    import gc
+
+    from npr_mi.jit import Frozen
+
+    seen = []
+    f = Frozen(lambda x: seen.append(gc.isenabled()) or x * 2.0)
+    assert gc.isenabled()
+    for _ in range(3):
+        assert np.array_equal(np.array(f(mi.Float([1.0, 2.0]))), [2.0, 4.0])
+    assert seen and not any(seen) and gc.isenabled() and f.n_recordings >= 1
+    g = Frozen(lambda x: 1 / 0)
+    with pytest.raises(Exception):
+        g(mi.Float([1.0]))
+    assert gc.isenabled()
+
+
 def test_hull_carving_keeps_sigma_inside_the_dilated_hull(data):
     cfg = _tiny(iterations=(4, 4), lr_sigma=40.0)
     res = fit_field(data, cfg, seed=0)

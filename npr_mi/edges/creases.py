@@ -65,7 +65,7 @@ import numpy as np
 
 from npr_mi.field.march import pinhole_ray
 from npr_mi.field.normals import NORMAL_MODES, eval_normal_valid, face_forward, resolve_mode, safe_normalize
-from npr_mi.jit import upload
+from npr_mi.jit import Frozen, upload
 
 __all__ = ["CreaseConfig", "CreaseResult", "field_creases", "crease_response", "crease_lines"]
 
@@ -246,7 +246,7 @@ def _frozen_response(field, mode, dirs, along):
 
         while len(_FROZEN) >= _FROZEN_SIZE:
             _FROZEN.pop(next(iter(_FROZEN)))
-        hit = _FROZEN[key] = (dr.freeze(fn), texs)  # the textures are held: their ids stay theirs
+        hit = _FROZEN[key] = (Frozen(fn), texs)  # the textures are held: their ids stay theirs
     return hit
 
 

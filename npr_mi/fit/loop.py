@@ -50,7 +50,6 @@ within a tolerance (about 1e-3 relative on the grids of the tests).
 """
 from __future__ import annotations
 
-import gc
 import hashlib
 import math
 import os
@@ -67,7 +66,7 @@ from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
 from ..field.occupancy import rays_meeting_cells, sample_support
 from ..field.shading_model import ShadingModel
-from ..jit import constants, local_scatter_reductions, order_by_count, upload as upload_array
+from ..jit import Frozen, constants, local_scatter_reductions, order_by_count, upload as upload_array
 from ..utils import grid_text, note, progress
 from . import losses
 from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
@@ -403,19 +402,13 @@ def step(st: Stage, it: int) -> tuple:
         st.integrator.set_support(st.support)
     tv = it % cfg.tv_every == 0
     if st.freeze and it > 0:  # step 0 is traced: it makes the tables that later steps read (jit.constant)
-        frozen = _frozen_step(st, tv)
-        collect = gc.isenabled()
-        gc.disable()  # garbage freed while a step is recorded may hold numpy memory: unrecordable
-        try:
-            return frozen(o, d, target, alpha, jitter)
-        finally:
-            if collect:
-                gc.enable()
+        return _frozen_step(st, tv)(o, d, target, alpha, jitter)
     return _step_on_device(st, o, d, target, alpha, jitter, tv)
 
 
 def _frozen_step(st: Stage, tv: bool):
-    """The stage's :func:`_step_on_device` with (``tv=True``) or without TV, frozen (:func:`drjit.freeze`).
+    """The stage's :func:`_step_on_device` with (``tv=True``) or without TV, frozen
+    (:class:`npr_mi.jit.Frozen`: :func:`drjit.freeze`, garbage collection paused in its calls).
 
     Its inputs are the batch and, through ``state_fn``, every Dr.Jit array the step reads or
     replaces (:func:`_step_state`); a step then replays the recorded kernels instead of
@@ -425,8 +418,8 @@ def _frozen_step(st: Stage, tv: bool):
     literals at the first call and change later would cost a second one.
     """
     if st.frozen is None:
-        st.frozen = {v: dr.freeze(lambda *a, v=v: _step_on_device(st, *a, v),
-                                  state_fn=lambda *a: _step_state(st), warn_after=4, auto_opaque=False)
+        st.frozen = {v: Frozen(lambda *a, v=v: _step_on_device(st, *a, v),
+                               state_fn=lambda *a: _step_state(st), warn_after=4, auto_opaque=False)
                      for v in (False, True)}
     return st.frozen[tv]
 
