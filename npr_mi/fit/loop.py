@@ -64,7 +64,7 @@ import numpy as np
 from ..field.band import consolidate
 from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels, smoothed_normals
-from ..field.occupancy import rays_meeting_cells, sample_support
+from ..field.occupancy import _max_pool, rays_meeting_cells, sample_support
 from ..field.shading_model import ShadingModel
 from ..jit import Frozen, constants, local_scatter_reductions, order_by_count, upload as upload_array
 from ..utils import grid_text, note, progress
@@ -335,9 +335,7 @@ def band_support(band, fine, coarse_shape) -> np.ndarray:
         return sample_support(band.cell_mask(shape))
     held = np.zeros(int(np.prod(band.shape)), bool)
     held[band.lattice_index()[band.owned()]] = True
-    cells = sample_support(held.reshape(band.shape) & fine)
-    Z, Y, X = shape
-    return cells.reshape(Z, f, Y, f, X, f).any(axis=(1, 3, 5))
+    return _max_pool(sample_support(held.reshape(band.shape) & fine), f)
 
 
 def _band_bookkeeping(band, fine=None, base=None) -> dict:
@@ -350,8 +348,7 @@ def _band_bookkeeping(band, fine=None, base=None) -> dict:
     lattice = band.lattice_index()
     carve = np.ones(owner.size, np.float32)
     if fine is not None:
-        if fine.shape == band.shape:
-            carve = np.where(owner >= 0, fine.ravel()[lattice], 1.0).astype(np.float32)  # copies as owners
+        carve = np.where(owner >= 0, fine.ravel()[lattice], 1.0).astype(np.float32)  # copies as owners
     out = {"owner": upload_array(np.where(owner < 0, 0, owner), mi.Int32, np.int32),
            "fixed": upload_array(owner < 0, mi.Bool, bool), "carve": upload_array(carve),
            "pairs": band.tv_pairs()}
