@@ -142,3 +142,28 @@ def test_one_shipped_scene_has_an_environment_map():
 
     kinds = [{l["type"] for l in scene_lights(load_scene(p))} for p in sorted(SCENES.glob("*.xml"))]
     assert any("envmap" in k for k in kinds)
+
+
+def test_a_render_mitsuba_wound_down_on_ctrl_c_raises_keyboard_interrupt():
+    """Ctrl-C during ``mi.render`` reaches Mitsuba's own handler, which ends the render early and
+    returns: the renderer asks the integrator (``should_stop``) and raises KeyboardInterrupt
+    rather than hand on an incomplete image (``npr-mi dataset`` then exits 130, cleaned up)."""
+    class Flat(mi.SamplingIntegrator):  # a stand-in whose should_stop says what Mitsuba's would
+        stopped = False
+
+        def __init__(self, props=mi.Properties()):
+            super().__init__(props)
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            return mi.Spectrum(0.25), mi.Bool(active), []
+
+        def should_stop(self):
+            return self.stopped
+
+    r = ViewRenderer(_ball_scene(emitter={"type": "constant"}), spp=4)
+    r.integrator = Flat()
+    cam = Camera(look_at([0, 0, 3.2]), 8, 8, np.radians(45))
+    assert np.allclose(r.render(cam)[..., :3][r.render(cam)[..., 3] > 0], 0.25)
+    r.integrator.stopped = True
+    with pytest.raises(KeyboardInterrupt):
+        r.render(cam)

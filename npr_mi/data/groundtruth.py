@@ -219,12 +219,23 @@ class ViewRenderer:
         return self._sensor
 
     def render(self, camera: Camera, seed: int = 0) -> np.ndarray:
-        """(H, W, 4) float32: linear RGB with *straight* alpha in the last channel."""
+        """(H, W, 4) float32: linear RGB with *straight* alpha in the last channel.
+
+        Raises
+        ------
+        KeyboardInterrupt
+            When Ctrl-C arrived during the render: Mitsuba's own handler takes the signal
+            then and ends the render early, so the image would be incomplete and Python would
+            never see the interrupt.
+        """
         import mitsuba as mi
 
         sensor = self._sensor_for(camera)
         img = mi.render(self.scene, sensor=sensor, integrator=self.integrator, seed=int(seed), spp=self.spp_used)
-        return premultiplied_to_straight(np.asarray(img, dtype=np.float32))
+        img = np.asarray(img, dtype=np.float32)
+        if self.integrator.should_stop():  # wound down by an interrupt (reset when a render starts)
+            raise KeyboardInterrupt
+        return premultiplied_to_straight(img)
 
 
 # ---------------------------------------------------------------- ground truth ---
