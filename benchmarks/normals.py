@@ -9,10 +9,14 @@ the normal AOV over the ground-truth foreground of the 16 test views for:
 * ``raw:B`` — the normal grid of σ smoothed by a Gaussian of ``B`` voxels;
 * ``sat:S:B`` — the grid of the saturated occupancy ``min(σ/S, 1)`` smoothed by ``B`` voxels
   (what fits store, see :func:`npr_mi.field.normals.smoothed_normals`);
-* ``bil:S:B:A:K`` — an edge-aware candidate: the ``sat:S:B`` grid, then ``K`` passes of a
-  bilateral filter over the voxels that hold a normal (spatial σ 1.5 voxels, radius 2, range
-  weight ``exp(−((1 − n_i·n_j)/(1 − cos A))²)``), which averages normals within about ``A``
-  degrees of each other and leaves creases alone.
+* ``bil:S:B:P:A:K`` — the crease-preserving grid (what band fits store,
+  :func:`npr_mi.field.normals.filtered_normals`): the ``sat:S:B`` grid, then ``K`` passes of
+  a bilateral filter of spatial σ ``P`` voxels and range ``A`` degrees over the surface's shell,
+  which averages normals that face the same way and leaves creases alone.
+
+A fit with a sparse band is measured on its band's lattice (σ from
+:meth:`~npr_mi.field.grid.Field.lattice_sigma`, the candidate written to the band's normal
+atlas, blurs in lattice voxels) and its mesh is voxelised at the lattice's resolution.
 
 The error is split into pixels within 2 px of a ground-truth silhouette/border line, of a
 crease line, and the rest.  Writes ``benchmarks/results/normals.json`` and ``normals.png``
@@ -41,7 +45,7 @@ import mitsuba as mi  # noqa: E402
 
 import npr_mi  # noqa: E402,F401
 from npr_mi.data import load_dataset  # noqa: E402
-from npr_mi.field.normals import smoothed_normals  # noqa: E402
+from npr_mi.field.normals import filtered_normals, smoothed_normals  # noqa: E402
 from npr_mi.field.io import load_field  # noqa: E402
 from npr_mi.field.march import render_aovs  # noqa: E402
 from npr_mi.field.voxelize import field_from_mesh  # noqa: E402
@@ -50,31 +54,12 @@ from npr_mi.utils import atomic_path  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results"
 VARIANTS = ["cubic", "raw:1", "raw:1.5", "raw:2", "sat:10:1.5", "sat:20:1", "sat:20:1.5",
-            "sat:20:2", "sat:40:1.5", "sat:20:0.5", "bil:20:0.5:20:2", "bil:20:0.75:20:2",
-            "bil:20:1.5:20:2"]
-
-
-def bilateral_normals(n, angle_deg: float, passes: int, radius: int = 2, sigma_space: float = 1.5):
-    """``passes`` bilateral passes over the voxels of the (Z, Y, X, 3) grid ``n`` holding a normal."""
-    shape = np.array(n.shape[:3])
-    band = np.argwhere(np.linalg.norm(n, axis=-1) > 0.5)
-    k = 1.0 - np.cos(np.radians(angle_deg))
-    offsets = [np.array(o) for o in np.ndindex(*(2 * radius + 1,) * 3)]
-    offsets = [o - radius for o in offsets if np.sum(np.square(o - radius)) <= radius * radius]
-    out = n.astype(np.float64)
-    for _ in range(passes):
-        ni = out[tuple(band.T)]
-        acc = np.zeros_like(ni)
-        for o in offsets:
-            j = band + o
-            ok = np.all((j >= 0) & (j < shape), axis=1)
-            nj = out[tuple(np.clip(j, 0, shape - 1).T)] * ok[:, None]
-            w = np.exp(-np.sum(o * o) / (2 * sigma_space ** 2)
-                       - np.square((1.0 - np.sum(ni * nj, axis=1)) / k))
-            acc += (w * (np.linalg.norm(nj, axis=1) > 0.5))[:, None] * nj
-        out = out.copy()
-        out[tuple(band.T)] = acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-9)
-    return out.astype(np.float32)
+            "sat:20:2", "sat:40:1.5", "sat:20:0.5", "bil:20:0.5:1.5:20:2", "bil:20:0.75:1.5:20:2",
+            "bil:20:0.75:1.5:20:8"]
+#: On a band's lattice (twice as fine as the 128³ grid): the former default (blur 0.75 of a 64³
+#: grid, 3 lattice voxels), lighter blurs, and the filter the default now uses.
+BAND_VARIANTS = ["sat:20:3", "sat:20:2", "sat:20:1.6", "bil:20:1.6:3:20:5", "bil:20:1.6:3:20:8",
+                 "bil:20:1.2:3:20:8", "bil:20:2:3:20:8"]
 
 
 def _grid(field, sigma, variant):
@@ -84,8 +69,8 @@ def _grid(field, sigma, variant):
     if parts[0] == "raw":
         return smoothed_normals(sigma, float(parts[1]))
     if parts[0] == "bil":
-        base = smoothed_normals(sigma, float(parts[2]), sigma_sat=float(parts[1]))
-        return bilateral_normals(base, float(parts[3]), int(parts[4]))
+        return filtered_normals(sigma, float(parts[2]), float(parts[1]), float(parts[3]), float(parts[4]),
+                                int(parts[5]))
     return smoothed_normals(sigma, float(parts[2]), sigma_sat=float(parts[1]))
 
 
@@ -114,7 +99,7 @@ def _errors(field, ds, views):
     return out
 
 
-def run(fits, views: int):
+def run(fits, views: int, variants=None):
     rows = []
     for spec in fits:
         folder, scene = spec.split(":")
@@ -122,14 +107,23 @@ def run(fits, views: int):
         ds = load_dataset(folder / "dataset", "test")
         n = min(views, len(ds.cameras))
         fitted = load_field(folder / "fit.npz")
+        band = fitted.band is not None
+        res = max(fitted.band.shape) if band else fitted.resolution[0]
         mesh = field_from_mesh(mi.load_file(str(ROOT / "scenes" / f"{scene}.xml")), fitted.bbox_min,
-                               fitted.bbox_max, res=fitted.resolution[0], sigma_max=200.0)
+                               fitted.bbox_max, res=res, sigma_max=200.0)
         for source, field in (("fit", fitted), ("mesh", mesh)):
-            sigma = field.sigma
-            for variant in VARIANTS:
+            on_band = band and source == "fit"
+            sigma = field.lattice_sigma() if on_band else field.sigma
+            for variant in variants or (BAND_VARIANTS if band else VARIANTS):
+                if on_band and variant == "cubic":
+                    continue
                 t0 = time.perf_counter()
-                field.normal = _grid(field, sigma, variant)
+                grid = _grid(field, sigma, variant)
                 build = time.perf_counter() - t0
+                if on_band:
+                    field.band.set_dense("normal", grid)
+                else:
+                    field.normal = grid
                 field.invalidate()
                 t0 = time.perf_counter()
                 err = _errors(field, ds, n)
@@ -170,13 +164,15 @@ def main(argv=None):
                     default=["out/demo:spot", "out/fandisk:fandisk", "out/primitives:primitives"],
                     help="FOLDER:SCENE pairs; FOLDER holds fit.npz and dataset/")
     ap.add_argument("--views", type=int, default=16)
+    ap.add_argument("--variants", nargs="+", default=None,
+                    help="candidates to measure (default: the list for a dense or a band fit)")
     ap.add_argument("--results", default=str(OUT / "normals.json"),
                     help="JSON to write (the plot goes next to it as .png)")
     a = ap.parse_args(argv)
     fits = [f for f in a.fits if (Path(f.split(":")[0]) / "fit.npz").exists()]
     if not fits:
         sys.exit("normals: no fit found (run `make demo` or pass --fits FOLDER:SCENE)")
-    rows = run(fits, a.views)
+    rows = run(fits, a.views, a.variants)
     res = Path(a.results)
     res.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(res, suffix=".json") as tmp:

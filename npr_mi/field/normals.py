@@ -193,3 +193,152 @@ def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = N
     tiny = 1e-6 if sigma_sat is None else 1e-9
     out = np.where(n > tiny, -g / np.maximum(n, tiny), 0.0)
     return out.astype(np.float32)
+
+
+def bilateral_normals(normal: np.ndarray, weight: np.ndarray, active: np.ndarray, sigma_s: float = 3.0,
+                      sigma_r: float = 20.0, iterations: int = 5, radius: int | None = None) -> np.ndarray:
+    """Edge-preserving smoothing of a normal grid: an iterated joint bilateral filter.
+
+    Each iteration replaces the normal ``n_i`` of every ``active`` lattice point by
+
+    ``normalize( Σ_j  exp(−|x_i − x_j|² / 2σ_s²) · exp(−(1 − n_i·n_j) / (1 − cos σ_r)) · w_j · n_j )``
+
+    over the active points ``j`` within ``radius`` voxels of ``i`` (a ball).  The range term
+    gives a neighbour across a crease (normals ``σ_r`` apart or more) little say, so flat and
+    smooth parts are averaged over the ball while creases and the edges of thin parts stay
+    sharp.  ``w_j`` (e.g. the occupancy gradient's magnitude) lets points on the surface
+    outweigh the halo around it, as the Gaussian blur of the occupancy does.
+
+    Parameters
+    ----------
+    normal : (Z, Y, X, 3) array
+        Unit normals (zero where undefined: such points never contribute).
+    weight : (Z, Y, X) array
+        Non-negative weight ``w_j`` of each point as a neighbour.
+    active : (Z, Y, X) bool array
+        The points that are filtered and that contribute; others keep their normal.
+    sigma_s : float
+        Spatial standard deviation, in voxels (> 0).
+    sigma_r : float
+        Range parameter, in degrees (0 < σ_r < 180): a neighbour ``σ_r`` away weighs ``1/e``.
+    iterations : int
+        Passes (>= 0); each starts from the previous one's normals.
+    radius : int, optional
+        Half-width of the ball in voxels (default ``ceil(sigma_s)``).
+
+    Returns
+    -------
+    (Z, Y, X, 3) float32 array
+        The filtered normals (unit where the input was non-zero).
+
+    Notes
+    -----
+    One symbolic loop over the ball's offsets per pass, run on the active points only.  On
+    the band lattices of the fits (256 × 256 × 152, 1.4 M shell points) five passes of radius
+    3 take a few seconds on two cores.
+    """
+    n = np.asarray(normal, np.float32)
+    if n.ndim != 4 or n.shape[-1] != 3:
+        raise ValueError(f"normal: expected an array of shape (Z, Y, X, 3), got {n.shape}")
+    w = np.asarray(weight, np.float32)
+    act = np.asarray(active, bool)
+    if w.shape != n.shape[:3] or act.shape != n.shape[:3]:
+        raise ValueError(f"weight, active: expected shape {n.shape[:3]}, got {w.shape} and {act.shape}")
+    if not sigma_s > 0:
+        raise ValueError(f"sigma_s: must be > 0, got {sigma_s}")
+    if not 0 < sigma_r < 180:
+        raise ValueError(f"sigma_r: expected degrees in (0, 180), got {sigma_r}")
+    if int(iterations) != iterations or iterations < 0:
+        raise ValueError(f"iterations: expected an integer >= 0, got {iterations}")
+    r = int(np.ceil(sigma_s - 1e-9)) if radius is None else int(radius)
+    if r < 1:
+        raise ValueError(f"radius: must be >= 1, got {radius}")
+    out = n.copy()
+    if iterations == 0 or not act.any():
+        return out
+    from npr_mi.jit import upload
+
+    valid = act & (np.abs(n).sum(-1) > 0)
+    pad = ((r, r), (r, r), (r, r))
+    shape = tuple(s + 2 * r for s in n.shape[:3])
+    sy, sx = shape[1] * shape[2], shape[2]
+    flat = np.flatnonzero(np.pad(act, pad))
+    # one (n_x, n_y, n_z, w) record per padded point: a neighbour is one 16-byte gather
+    buf = np.zeros((int(np.prod(shape)), 4), np.float32)
+    buf[flat, :3] = n[act]
+    w_ok = np.where(valid & np.isfinite(w), np.fmax(w, 0.0), 0.0)
+    buf[flat, 3] = np.where(np.isfinite(w_ok), w_ok, 0.0)[act]
+    d = np.arange(-r, r + 1)
+    dz, dy, dx = (a.ravel() for a in np.meshgrid(d, d, d, indexing="ij"))
+    ball = dz * dz + dy * dy + dx * dx <= r * r
+    offs = (dz * sy + dy * sx + dx)[ball]
+    ws = np.exp(-(dz * dz + dy * dy + dx * dx)[ball] / (2.0 * sigma_s ** 2))
+
+    idx = upload(flat, mi.UInt32, np.uint32)
+    off_t = upload(offs, mi.Int32, np.int32)
+    ws_t = upload(ws)
+    kr = mi.Float(1.0 / (1.0 - np.cos(np.radians(sigma_r))))
+    count = mi.UInt32(len(offs))
+    nbuf = upload(buf.ravel())
+    del buf
+    for _ in range(int(iterations)):
+        ni = mi.Vector3f(dr.gather(mi.Vector4f, nbuf, idx).xyz)
+
+        def body(k, acc):
+            j = mi.UInt32(mi.Int32(idx) + dr.gather(mi.Int32, off_t, k))
+            rec = dr.gather(mi.Vector4f, nbuf, j)
+            nj = mi.Vector3f(rec.xyz)
+            wj = dr.gather(mi.Float, ws_t, k) * rec.w * dr.exp((dr.dot(ni, nj) - 1.0) * kr)
+            return k + 1, acc + wj * nj
+
+        _, acc = dr.while_loop(state=(mi.UInt32(0), mi.Vector3f(0.0)),
+                               cond=lambda k, acc: k < count, body=body)
+        res, _ = safe_normalize(acc, ni)
+        dr.eval(res)  # every read of this pass's normals is done before they are overwritten
+        for c in range(3):
+            dr.scatter(nbuf, res[c], idx * 4 + c)
+    rec = dr.gather(mi.Vector4f, nbuf, idx)
+    out[act] = np.stack([np.asarray(rec[c], np.float32) for c in range(3)], -1)
+    return out
+
+
+def filtered_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None, spread: float,
+                     range_deg: float, passes: int, dtype=np.float32) -> np.ndarray:
+    """A crease-preserving normal grid: :func:`smoothed_normals` at a light ``blur``, then
+    :func:`bilateral_normals` on the surface's shell.
+
+    The Gaussian alone trades noise on smooth surfaces against rounded creases and thin parts
+    (one blur cannot serve both); here it only takes the voxel-scale noise off, and the
+    bilateral passes average each normal with its neighbours that face the same way.
+
+    Parameters
+    ----------
+    sigma, blur, sigma_sat, dtype
+        As :func:`smoothed_normals` (``blur`` in voxels of this grid).
+    spread : float
+        Spatial standard deviation of the bilateral filter, in voxels of this grid.
+    range_deg : float
+        Its range parameter in degrees (see :func:`bilateral_normals`).
+    passes : int
+        Bilateral passes; 0 gives :func:`smoothed_normals` of ``blur``.
+
+    Returns
+    -------
+    (Z, Y, X, 3) float32 array
+
+    Notes
+    -----
+    The shell is where the blurred occupancy ``G`` lies strictly between 0.001 and 0.999;
+    each neighbour weighs by ``|∇G|``, so points on the surface outweigh its halo as in the
+    Gaussian of the occupancy.
+    """
+    G, g = blurred_occupancy(sigma, blur, sigma_sat, dtype)
+    mag = np.linalg.norm(g, axis=-1)
+    tiny = 1e-6 if sigma_sat is None else 1e-9
+    n = np.where((mag > tiny)[..., None], -g / np.maximum(mag, tiny)[..., None], 0.0).astype(np.float32)
+    del g
+    if passes > 0:
+        shell = (G > 1e-3) & (G < 1.0 - 1e-3) & (mag > tiny)
+        del G
+        n = bilateral_normals(n, mag, shell, spread, range_deg, passes)
+    return n

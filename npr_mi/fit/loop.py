@@ -38,7 +38,8 @@ acts on the pairs inside bricks; its marches (and the refinement's) visit the ce
 be non-zero — around the dense σ's texels and the band's lattice points inside the carve
 (:func:`band_support`), not every cell a brick overlaps.  Then an optional shading-refinement stage
 (``refine_iterations``) freezes σ and shades with the field's normal grid (the band's own
-normals in its bricks, blurred by ``band_normal_blur``).  Learning rates are multiplied by
+normals in its bricks: the saturated occupancy blurred by ``band_normal_blur``, then
+``band_normal_passes`` passes of a crease-preserving bilateral filter).  Learning rates are multiplied by
 ``lr_decay_per_stage`` at each grid stage; Adam state is reset at every stage, so a
 resumed fit replays exactly the same steps as an uninterrupted one.
 

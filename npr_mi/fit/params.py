@@ -12,7 +12,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..field.grid import Field, as_shape, grid_shape
-from ..field.normals import normal_blur_voxels, smoothed_normals
+from ..field.normals import filtered_normals, normal_blur_voxels, smoothed_normals
 from ..field.occupancy import build_occupancy
 from ..field.sh import constant_radiance_coeffs
 from ..jit import upload as _upload
@@ -234,16 +234,20 @@ def _fit_shape(a: np.ndarray, shape) -> np.ndarray:
 
 
 def band_normals(params: dict, data: FitData, cfg: FitConfig) -> np.ndarray:
-    """The band's normal atlas: the smoothed-occupancy normals of σ on the band's lattice.
+    """The band's normal atlas: the crease-preserving normals of σ on the band's lattice.
 
     σ on the whole lattice is :meth:`Field.lattice_sigma` (the band's in its bricks, the grid's
-    trilinear value elsewhere); the blur is ``cfg.band_normal_blur`` voxels of a 64³ grid, in
-    world units; ``cfg`` states densities in world units.
+    trilinear value elsewhere); its saturated occupancy is blurred by ``cfg.band_normal_blur``
+    voxels of a 64³ grid, in world units, and its normals filtered by ``cfg.band_normal_passes``
+    bilateral passes (:func:`~npr_mi.field.normals.filtered_normals`); ``cfg`` states densities
+    in world units.
     """
     field = stage_field(data, {k: v for k, v in params.items() if k != "band_normal"})
     dense = field.lattice_sigma()
-    n = smoothed_normals(dense, normal_blur_voxels(cfg.band_normal_blur, max(dense.shape)), cfg.normal_sigma_sat,
-                         dtype=np.float32)
+    R = max(dense.shape)
+    n = filtered_normals(dense, normal_blur_voxels(cfg.band_normal_blur, R), cfg.normal_sigma_sat,
+                         normal_blur_voxels(cfg.band_normal_spread, R), cfg.band_normal_range,
+                         cfg.band_normal_passes)
     del dense
     field.band.set_dense("normal", n)
     return field.band.grids["normal"]
