@@ -18,11 +18,18 @@ def aligned(a, dtype=None) -> np.ndarray:
     every call.  Upload through this copy to keep one kernel from call to call.
     """
     a = np.asarray(a, dtype=dtype)
-    buf = np.empty(a.nbytes + 64, np.uint8)
-    off = (-buf.ctypes.data) % 64
-    out = buf[off:off + a.nbytes].view(a.dtype).reshape(a.shape)
+    out = aligned_zeros(a.shape, a.dtype)
     out[...] = a
     return out
+
+
+def aligned_zeros(shape, dtype=np.float32) -> np.ndarray:
+    """Zeros of ``shape`` in 64-byte aligned memory (see :func:`aligned`), to be filled in place."""
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape)) * dtype.itemsize
+    buf = np.zeros(nbytes + 64, np.uint8)
+    off = (-buf.ctypes.data) % 64
+    return buf[off:off + nbytes].view(dtype).reshape(shape)
 
 
 def upload(a, cls=None, dtype=np.float32):

@@ -256,18 +256,22 @@ def bilateral_normals(normal: np.ndarray, weight: np.ndarray, active: np.ndarray
     out = n.copy()
     if iterations == 0 or not act.any():
         return out
-    from npr_mi.jit import upload
+    from npr_mi.jit import aligned_zeros, upload
 
-    valid = act & (np.abs(n).sum(-1) > 0)
-    pad = ((r, r), (r, r), (r, r))
     shape = tuple(s + 2 * r for s in n.shape[:3])
     sy, sx = shape[1] * shape[2], shape[2]
-    flat = np.flatnonzero(np.pad(act, pad))
-    # one (n_x, n_y, n_z, w) record per padded point: a neighbour is one 16-byte gather
-    buf = np.zeros((int(np.prod(shape)), 4), np.float32)
-    buf[flat, :3] = n[act]
-    w_ok = np.where(valid & np.isfinite(w), np.fmax(w, 0.0), 0.0)
-    buf[flat, 3] = np.where(np.isfinite(w_ok), w_ok, 0.0)[act]
+    inner = (slice(r, -r),) * 3
+    pad_act = np.zeros(shape, bool)
+    pad_act[inner] = act
+    flat = np.flatnonzero(pad_act)
+    del pad_act
+    # one (n_x, n_y, n_z, w) record per padded point: a neighbour is one 16-byte gather; w is 0
+    # at inactive points, undefined normals and non-finite or negative weights
+    buf = aligned_zeros(shape + (4,))
+    buf[inner + (slice(0, 3),)] = n
+    with np.errstate(invalid="ignore"):
+        ok = act & (np.abs(n).sum(-1) > 0) & np.isfinite(w) & (w > 0)
+    buf[inner + (3,)] = np.where(ok, w, 0.0)
     d = np.arange(-r, r + 1)
     dz, dy, dx = (a.ravel() for a in np.meshgrid(d, d, d, indexing="ij"))
     ball = dz * dz + dy * dy + dx * dx <= r * r
@@ -279,7 +283,7 @@ def bilateral_normals(normal: np.ndarray, weight: np.ndarray, active: np.ndarray
     ws_t = upload(ws)
     kr = mi.Float(1.0 / (1.0 - np.cos(np.radians(sigma_r))))
     count = mi.UInt32(len(offs))
-    nbuf = upload(buf.ravel())
+    nbuf = mi.Float(buf.reshape(-1))
     del buf
     for _ in range(int(iterations)):
         ni = mi.Vector3f(dr.gather(mi.Vector4f, nbuf, idx).xyz)
