@@ -58,8 +58,8 @@ VARIANTS = ["cubic", "raw:1", "raw:1.5", "raw:2", "sat:10:1.5", "sat:20:1", "sat
             "bil:20:0.75:1.5:20:8"]
 #: On a band's lattice (twice as fine as the 128³ grid): the former default (blur 0.75 of a 64³
 #: grid, 3 lattice voxels), lighter blurs, and the filter the default now uses.
-BAND_VARIANTS = ["sat:20:3", "sat:20:2", "sat:20:1.6", "bil:20:1.6:3:20:5", "bil:20:1.6:3:20:8",
-                 "bil:20:1.2:3:20:8", "bil:20:2:3:20:8"]
+BAND_VARIANTS = ["sat:20:3", "sat:20:1.6", "bil:20:1.6:3:20:8", "bil:20:1.6:3:15:8", "bil:20:1.6:3:10:8",
+                 "bil:20:1.2:3:15:8", "bil:20:1.6:3:15:5"]
 
 
 def _grid(field, sigma, variant):

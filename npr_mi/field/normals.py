@@ -196,7 +196,7 @@ def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = N
 
 
 def bilateral_normals(normal: np.ndarray, weight: np.ndarray, active: np.ndarray, sigma_s: float = 3.0,
-                      sigma_r: float = 20.0, iterations: int = 5, radius: int | None = None) -> np.ndarray:
+                      sigma_r: float = 15.0, iterations: int = 8, radius: int | None = None) -> np.ndarray:
     """Edge-preserving smoothing of a normal grid: an iterated joint bilateral filter.
 
     Each iteration replaces the normal ``n_i`` of every ``active`` lattice point by
@@ -233,9 +233,15 @@ def bilateral_normals(normal: np.ndarray, weight: np.ndarray, active: np.ndarray
 
     Notes
     -----
-    One symbolic loop over the ball's offsets per pass, run on the active points only.  On
-    the band lattices of the fits (256 × 256 × 152, 1.4 M shell points) five passes of radius
-    3 take a few seconds on two cores.
+    One symbolic loop over the ball's offsets per pass, run on the active points only, reading
+    one ``(n, w)`` record per neighbour from a padded copy of the grid that stays on the device
+    between passes.  On spot's band lattice (256 × 256 × 152, 1.3 M shell points, radius 3:
+    123 neighbours) eight passes take about 2.6 s on two cores, plus 1 s of set-up.
+
+    Measured on band fits (default preset, 16 test views), against the Gaussian alone at
+    3 lattice voxels: normals 12.22 → 10.06° on fandisk, 6.22 → 5.41° on primitives,
+    5.18 → 4.99° on spot, 27.8 → 24.4° on bricks (light blur 1.6 voxels, ``sigma_s`` 3,
+    ``sigma_r`` 15°, eight passes; the normal grid replaced after the fit).
     """
     n = np.asarray(normal, np.float32)
     if n.ndim != 4 or n.shape[-1] != 3:

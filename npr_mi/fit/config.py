@@ -172,7 +172,7 @@ class FitConfig:
     band_normal_spread: float = 0.75
     """Spatial standard deviation of that filter, in voxels of a 64³ grid (its ball's radius is
     the next whole number of band voxels)."""
-    band_normal_range: float = 20.0
+    band_normal_range: float = 15.0
     """Range parameter of that filter, in degrees: a neighbour whose normal is this far off weighs
     1/e of one facing the same way."""
     lr_normal: float = 0.0
@@ -398,7 +398,7 @@ PRESET_TABLE = {
     "band_normal_blur":     (0.4,           0.4,               0.4, 0.4, 0.4),
     "band_normal_passes":   (8,             8,                 8, 8, 8),
     "band_normal_spread":   (0.75,          0.75,              0.75, 0.75, 0.75),
-    "band_normal_range":    (20.0,          20.0,              20.0, 20.0, 20.0),
+    "band_normal_range":    (15.0,          15.0,              15.0, 15.0, 15.0),
     "lr_normal":            (0.0,           0.0,               0.0, 0.0, 0.0),
     "specular":             (True,          True,              True, True, True),
     "fixed_f0":             (0.04,          0.04,              0.04, 0.04, 0.04),
