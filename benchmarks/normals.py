@@ -20,7 +20,11 @@ atlas, blurs in lattice voxels) and its mesh is voxelised at the lattice's resol
 
 The error is split into pixels within 2 px of a ground-truth silhouette/border line, of a
 crease line, and the rest.  Writes ``benchmarks/results/normals.json`` and ``normals.png``
-(``--results`` elsewhere, e.g. for the scenes not tuned on).
+(``--results`` elsewhere, e.g. for the scenes not tuned on).  ``results/normals_band.json`` holds
+the band candidates on default-preset band fits of spot, fandisk and primitives: the filter takes
+fandisk from 12.22° to 10.06° (the mesh voxelised at the same lattice: 8.90° → 6.93°), primitives
+6.19° → 5.41° (3.99° → 3.42°), spot 5.16° → 4.99°.  On spot the voxelised mesh at 256³ is no floor
+(10.4°, against 4.6° at 128³ in ``normals.json``).
 
 Run: ``python benchmarks/normals.py [--fits out/demo:spot out/fandisk:fandisk ...]``.
 """
