@@ -189,10 +189,15 @@ def smoothed_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None = N
     (renderers then fall back to −d).
     """
     _, g = blurred_occupancy(sigma, blur, sigma_sat, dtype)
-    n = np.linalg.norm(g, axis=-1, keepdims=True)
+    return _gradient_normals(g, sigma_sat)[0]
+
+
+def _gradient_normals(g: np.ndarray, sigma_sat: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """``−g/|g|`` as float32 (zero where ``|g|`` is below the tiny of the occupancy kind), and ``|g|``."""
+    mag = np.linalg.norm(g, axis=-1)
     tiny = 1e-6 if sigma_sat is None else 1e-9
-    out = np.where(n > tiny, -g / np.maximum(n, tiny), 0.0)
-    return out.astype(np.float32)
+    ok = (mag > tiny)[..., None]
+    return np.where(ok, -g / np.maximum(mag, tiny)[..., None], 0.0).astype(np.float32), mag
 
 
 def bilateral_normals(normal: np.ndarray, weight: np.ndarray, active: np.ndarray, sigma_s: float = 3.0,
@@ -289,8 +294,7 @@ def bilateral_normals(normal: np.ndarray, weight: np.ndarray, active: np.ndarray
     ws_t = upload(ws)
     kr = mi.Float(1.0 / (1.0 - np.cos(np.radians(sigma_r))))
     count = mi.UInt32(len(offs))
-    nbuf = mi.Float(buf.reshape(-1))
-    del buf
+    nbuf = mi.Float(buf.reshape(-1))  # buf stays referenced until the end: the upload may map it
     for _ in range(int(iterations)):
         ni = mi.Vector3f(dr.gather(mi.Vector4f, nbuf, idx).xyz)
 
@@ -343,12 +347,10 @@ def filtered_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None, sp
     Gaussian of the occupancy.
     """
     G, g = blurred_occupancy(sigma, blur, sigma_sat, dtype)
-    mag = np.linalg.norm(g, axis=-1)
-    tiny = 1e-6 if sigma_sat is None else 1e-9
-    n = np.where((mag > tiny)[..., None], -g / np.maximum(mag, tiny)[..., None], 0.0).astype(np.float32)
+    n, mag = _gradient_normals(g, sigma_sat)
     del g
     if passes > 0:
-        shell = (G > 1e-3) & (G < 1.0 - 1e-3) & (mag > tiny)
+        shell = (G > 1e-3) & (G < 1.0 - 1e-3) & np.any(n != 0.0, axis=-1)
         del G
         n = bilateral_normals(n, mag, shell, spread, range_deg, passes)
     return n
