@@ -120,6 +120,10 @@ def _kernel_hashes(fn):
 
 
 def test_no_recompile_for_new_angle_offset_or_view(cube_field):
+    # the first call at an image size records the frozen response kernel (its launches differ
+    # from a replay's); every later view, angle and offset must replay the same kernels
+    warm = Camera(look_at(CORNER_VIEWS[-1]), 48, 48, FOV)
+    field_creases(cube_field, warm, _aovs(cube_field, warm)["depth"], crease_angle=60.0, offset=3.0)
     runs = []
     for pos, ang, off in zip(CORNER_VIEWS, (30.0, 45.0, 20.0), (1.0, 1.7, 2.5)):
         cam = Camera(look_at(pos), 48, 48, FOV)
