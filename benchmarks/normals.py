@@ -24,7 +24,9 @@ crease line, and the rest.  Writes ``benchmarks/results/normals.json`` and ``nor
 the band candidates on default-preset band fits of spot, fandisk and primitives: the filter takes
 fandisk from 12.22° to 10.06° (the mesh voxelised at the same lattice: 8.90° → 6.93°), primitives
 6.19° → 5.41° (3.99° → 3.42°), spot 5.16° → 4.99°.  On spot the voxelised mesh at 256³ is no floor
-(10.4°, against 4.6° at 128³ in ``normals.json``).
+(10.4°, against 4.6° at 128³ in ``normals.json``).  The ``bil`` rows of ``normals.json`` come from
+an earlier, benchmark-only filter (range weight squared, radius 2, spatial σ 1.5 voxels, no
+gradient weights) and are not reproduced by today's ``bil`` variants.
 
 Run: ``python benchmarks/normals.py [--fits out/demo:spot out/fandisk:fandisk ...]``.
 """
