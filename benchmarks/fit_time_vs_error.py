@@ -37,12 +37,11 @@ import npr_mi  # noqa: E402,F401
 from npr_mi.data import DatasetConfig, dataset_matches, load_dataset, make_dataset  # noqa: E402
 from npr_mi.demo import DEMO_RADIUS  # noqa: E402
 from npr_mi.eval import evaluate  # noqa: E402
-from npr_mi.field.normals import normal_blur_voxels, smoothed_normals  # noqa: E402
 from npr_mi.fit import fit_data, fit_field  # noqa: E402
 from npr_mi.fit.config import preset as make_preset  # noqa: E402
 from npr_mi.fit.data import Rays  # noqa: E402
 from npr_mi.fit.loop import _model_for  # noqa: E402
-from npr_mi.fit.params import initial_params, stage_field, stage_shape, upload, upsample  # noqa: E402
+from npr_mi.fit.params import initial_params, normal_grid, stage_field, stage_shape, upload, upsample  # noqa: E402
 from npr_mi.jit import aligned  # noqa: E402
 from npr_mi.utils import atomic_path  # noqa: E402
 
@@ -103,8 +102,7 @@ def _step_timing(data, cfg, reps: int = 10) -> dict:
         spec = v.get("specular", False)
         params = upsample(initial_params(d, c, spec, unknown_lights=not d.lights), stage_shape(d, R))
         if v.get("refine"):
-            params["normal"] = smoothed_normals(params["sigma"][..., 0],
-                                                normal_blur_voxels(c.normal_grid_blur, R), c.normal_sigma_sat)
+            params["normal"] = normal_grid(params["sigma"][..., 0], c, c.normal_grid_blur, c.normal_sigma_sat)
         model = _model_for(d, c, stage_field(d, params), spec)
         model.use_normal_grid = bool(v.get("refine"))
         tens = {}

@@ -10,6 +10,7 @@ from npr_mi.field.normals import smoothed_normals
 from npr_mi.field.shading_model import ShadingModel, render_rgb, shades_with_normal_grid
 from npr_mi.fit import FitData, field_box, fit_field
 from npr_mi.fit.checkpoint import checkpoint_path
+from npr_mi.fit.params import normal_grid
 from npr_mi.jit import upload
 from npr_mi.fit.config import FitConfig, LossWeights, preset
 from npr_mi.fit.hull import hull_mask, visual_hull
@@ -520,8 +521,8 @@ def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, t
     assert np.abs(res.params["albedo"] - part.params["albedo"]).max() > 1e-4  # albedo refitted
     from npr_mi.fit.hull import density_scale  # the saturation is stated in reference units
 
-    expect = smoothed_normals(part.params["sigma"][..., 0], 16 * cfg.normal_grid_blur / 64,
-                              cfg.normal_sigma_sat * density_scale(sphere_data.bbox_min, sphere_data.bbox_max))
+    expect = normal_grid(part.params["sigma"][..., 0], cfg, cfg.normal_grid_blur,
+                         cfg.normal_sigma_sat * density_scale(sphere_data.bbox_min, sphere_data.bbox_max))
     np.testing.assert_array_equal(res.field.normal, expect)  # lr_normal 0: the grid stays fixed
     assert shades_with_normal_grid(res.field) and res.model.use_normal_grid
     assert "normal" in res.model.needed_params()

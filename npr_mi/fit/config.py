@@ -163,17 +163,20 @@ class FitConfig:
     band_albedo: bool = False
     """Also refine the albedo on the band's lattice (off: the band refines σ, and the albedo grid
     goes on being fitted at the last grid resolution)."""
-    band_normal_blur: float = 0.4
-    """Gaussian blur of the band's normal grid, in voxels of a 64³ grid (as ``normal_grid_blur``),
-    before the bilateral passes (``band_normal_passes``)."""
-    band_normal_passes: int = 8
-    """Passes of the crease-preserving (bilateral) filter over the band's normals
-    (:func:`npr_mi.field.normals.filtered_normals`); 0: the Gaussian alone."""
-    band_normal_spread: float = 0.75
-    """Spatial standard deviation of that filter, in voxels of a 64³ grid (its ball's radius is
-    the next whole number of band voxels)."""
-    band_normal_range: float = 15.0
-    """Range parameter of that filter, in degrees: a neighbour whose normal is this far off weighs
+    band_normal_blur: float = 0.75
+    """Blur of the band's normal grid, in voxels of a 64³ grid (as ``normal_grid_blur``), when
+    ``normal_filter_passes`` is 0."""
+    normal_filter_passes: int = 8
+    """Passes of the crease-preserving (bilateral) filter that makes a fit's normal grids, the
+    dense grid's and the band's (:func:`npr_mi.field.normals.filtered_normals`); 0: a Gaussian
+    alone (``normal_grid_blur``, ``band_normal_blur``)."""
+    normal_filter_blur: float = 0.4
+    """Gaussian blur before the filter's passes, in voxels of a 64³ grid."""
+    normal_filter_spread: float = 0.75
+    """Spatial standard deviation of the filter, in voxels of a 64³ grid (its ball's radius is
+    the next whole number of the grid's voxels)."""
+    normal_filter_range: float = 15.0
+    """Range parameter of the filter, in degrees: a neighbour whose normal is this far off weighs
     1/e of one facing the same way."""
     lr_normal: float = 0.0
     """Adam learning rate of the normal grid in the refinement stage; 0 keeps it fixed (no gradient
@@ -243,12 +246,13 @@ class FitConfig:
             raise ValueError(f"band_iterations: must be >= 0, got {self.band_iterations}")
         if not self.band_normal_blur > 0:
             raise ValueError(f"band_normal_blur: must be > 0, got {self.band_normal_blur}")
-        if self.band_normal_passes < 0:
-            raise ValueError(f"band_normal_passes: must be >= 0, got {self.band_normal_passes}")
-        if not self.band_normal_spread > 0:
-            raise ValueError(f"band_normal_spread: must be > 0, got {self.band_normal_spread}")
-        if not 0 < self.band_normal_range < 180:
-            raise ValueError(f"band_normal_range: expected degrees in (0, 180), got {self.band_normal_range}")
+        if self.normal_filter_passes < 0:
+            raise ValueError(f"normal_filter_passes: must be >= 0, got {self.normal_filter_passes}")
+        for k in ("normal_filter_blur", "normal_filter_spread"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"{k}: must be > 0, got {getattr(self, k)}")
+        if not 0 < self.normal_filter_range < 180:
+            raise ValueError(f"normal_filter_range: expected degrees in (0, 180), got {self.normal_filter_range}")
         if self.refine_iterations > 0 and self.normal_grid_blur <= 0:
             raise ValueError("refine_iterations: needs normal_grid_blur > 0 (the grid it starts from)")
         if not self.normal_sigma_sat > 0:
@@ -360,8 +364,8 @@ _FIELD_TYPES = {
     "hull_carve": bool, "normal_grid_blur": float, "normal_sigma_sat": float,
     "refine_iterations": int, "band_factor": int, "band_iterations": int, "band_albedo": bool,
     "lr_band": float,
-    "band_normal_blur": float, "band_normal_passes": int, "band_normal_spread": float,
-    "band_normal_range": float, "lr_normal": float, "specular": bool, "fixed_f0": float,
+    "band_normal_blur": float, "normal_filter_passes": int, "normal_filter_blur": float,
+    "normal_filter_spread": float, "normal_filter_range": float, "lr_normal": float, "specular": bool, "fixed_f0": float,
     "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool, "background": "floats",
     "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "plateau": float,
     "plateau_window": int, "frozen": "strs",
@@ -395,10 +399,11 @@ PRESET_TABLE = {
     "band_iterations":      (100,           100,               100, 100, 100),
     "band_albedo":          (False,         False,             False, False, False),
     "lr_band":              (0.125,         0.125,             0.125, 0.125, 0.125),
-    "band_normal_blur":     (0.4,           0.4,               0.4, 0.4, 0.4),
-    "band_normal_passes":   (8,             8,                 8, 8, 8),
-    "band_normal_spread":   (0.75,          0.75,              0.75, 0.75, 0.75),
-    "band_normal_range":    (15.0,          15.0,              15.0, 15.0, 15.0),
+    "band_normal_blur":     (0.75,          0.75,              0.75, 0.75, 0.75),
+    "normal_filter_passes": (8,             8,                 8, 0, 0),
+    "normal_filter_blur":   (0.4,           0.4,               0.4, 0.4, 0.4),
+    "normal_filter_spread": (0.75,          0.75,              0.75, 0.75, 0.75),
+    "normal_filter_range":  (15.0,          15.0,              15.0, 15.0, 15.0),
     "lr_normal":            (0.0,           0.0,               0.0, 0.0, 0.0),
     "specular":             (True,          True,              True, True, True),
     "fixed_f0":             (0.04,          0.04,              0.04, 0.04, 0.04),

@@ -38,8 +38,9 @@ acts on the pairs inside bricks; its marches (and the refinement's) visit the ce
 be non-zero — around the dense σ's texels and the band's lattice points inside the carve
 (:func:`band_support`), not every cell a brick overlaps.  Then an optional shading-refinement stage
 (``refine_iterations``) freezes σ and shades with the field's normal grid (the band's own
-normals in its bricks: the saturated occupancy blurred by ``band_normal_blur``, then
-``band_normal_passes`` passes of a crease-preserving bilateral filter).  Learning rates are multiplied by
+normals in its bricks; every normal grid a fit derives from σ is
+:func:`~npr_mi.fit.params.normal_grid`, by default crease-preserving: a light blur, then
+``normal_filter_passes`` passes of a bilateral filter).  Learning rates are multiplied by
 ``lr_decay_per_stage`` at each grid stage; Adam state is reset at every stage, so a
 resumed fit replays exactly the same steps as an uninterrupted one.
 
@@ -64,7 +65,7 @@ import numpy as np
 
 from ..field.band import consolidate
 from ..field.grid import SIGMA_MAX, Field, clamp_sigma
-from ..field.normals import normal_blur_voxels, smoothed_normals
+from ..field.normals import normal_blur_voxels
 from ..field.occupancy import _max_pool, rays_meeting_cells, sample_support
 from ..field.shading_model import ShadingModel
 from ..jit import Frozen, constants, local_scatter_reductions, order_by_count, upload as upload_array
@@ -74,8 +75,8 @@ from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporari
 from .config import FitConfig, preset as make_preset
 from .data import FitData, Rays, fit_data
 from .hull import density_scale, hull_mask, visual_hull, world_config
-from .params import (band_base, band_normals, band_of, init_band, initial_params, result_field, stage_shape,
-                     stage_field, upload, upsample)
+from .params import (band_base, band_normals, band_of, init_band, initial_params, normal_grid, result_field,
+                     stage_shape, stage_field, upload, upsample)
 
 
 @dataclass
@@ -211,8 +212,7 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
     if refine:
         if "band_index" in params and "band_normal" not in params:
             params["band_normal"] = band_normals(params, data, cfg)
-        normal0 = smoothed_normals(params["sigma"][..., 0], normal_blur_voxels(cfg.normal_grid_blur, R),
-                                   cfg.normal_sigma_sat)
+        normal0 = normal_grid(params["sigma"][..., 0], cfg, cfg.normal_grid_blur, cfg.normal_sigma_sat)
         if "normal" not in params:
             params["normal"] = normal0
     model.field = stage_field(data, params)

@@ -233,21 +233,34 @@ def _fit_shape(a: np.ndarray, shape) -> np.ndarray:
     return np.pad(a, pad, mode="edge") if any(p[1] for p in pad) else a
 
 
+def normal_grid(sigma: np.ndarray, cfg: FitConfig, blur64: float, sigma_sat: float, dtype=np.float64) -> np.ndarray:
+    """The normal grid a fit derives from the (Z, Y, X) density ``sigma``.
+
+    With ``cfg.normal_filter_passes`` > 0 the crease-preserving normals
+    (:func:`~npr_mi.field.normals.filtered_normals`: the saturated occupancy blurred by
+    ``cfg.normal_filter_blur``, then the bilateral passes of ``cfg.normal_filter_spread`` and
+    ``cfg.normal_filter_range``); otherwise the Gaussian of ``blur64``
+    (:func:`~npr_mi.field.normals.smoothed_normals`).  Blurs and spreads are voxels of a 64³
+    grid, scaled to the grid's largest side; ``sigma_sat`` is in the units of ``sigma``.
+    """
+    R = max(sigma.shape)
+    if cfg.normal_filter_passes > 0:
+        return filtered_normals(sigma, normal_blur_voxels(cfg.normal_filter_blur, R), sigma_sat,
+                                normal_blur_voxels(cfg.normal_filter_spread, R), cfg.normal_filter_range,
+                                cfg.normal_filter_passes, dtype=dtype)
+    return smoothed_normals(sigma, normal_blur_voxels(blur64, R), sigma_sat, dtype=dtype)
+
+
 def band_normals(params: dict, data: FitData, cfg: FitConfig) -> np.ndarray:
-    """The band's normal atlas: the crease-preserving normals of σ on the band's lattice.
+    """The band's normal atlas: :func:`normal_grid` of σ on the band's lattice (``band_normal_blur``
+    without the filter).
 
     σ on the whole lattice is :meth:`Field.lattice_sigma` (the band's in its bricks, the grid's
-    trilinear value elsewhere); its saturated occupancy is blurred by ``cfg.band_normal_blur``
-    voxels of a 64³ grid, in world units, and its normals filtered by ``cfg.band_normal_passes``
-    bilateral passes (:func:`~npr_mi.field.normals.filtered_normals`); ``cfg`` states densities
-    in world units.
+    trilinear value elsewhere); blurs are in world units; ``cfg`` states densities in world units.
     """
     field = stage_field(data, {k: v for k, v in params.items() if k != "band_normal"})
     dense = field.lattice_sigma()
-    R = max(dense.shape)
-    n = filtered_normals(dense, normal_blur_voxels(cfg.band_normal_blur, R), cfg.normal_sigma_sat,
-                         normal_blur_voxels(cfg.band_normal_spread, R), cfg.band_normal_range,
-                         cfg.band_normal_passes)
+    n = normal_grid(dense, cfg, cfg.band_normal_blur, cfg.normal_sigma_sat, dtype=np.float32)
     del dense
     field.band.set_dense("normal", n)
     return field.band.grids["normal"]
@@ -296,8 +309,7 @@ def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: 
         meta["normal_source"] = "learned" if cfg.lr_normal > 0 else "smoothed"
         meta["shaded_with_normal_grid"] = True
     elif cfg.normal_grid_blur > 0:
-        normal = smoothed_normals(sigma, normal_blur_voxels(cfg.normal_grid_blur, max(sigma.shape)),
-                                  cfg.normal_sigma_sat * ks)
+        normal = normal_grid(sigma, cfg, cfg.normal_grid_blur, cfg.normal_sigma_sat * ks)
         meta["normal_source"] = "smoothed"
     else:
         normal = None
