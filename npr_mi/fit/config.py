@@ -169,7 +169,9 @@ class FitConfig:
     normal_filter_passes: int = 8
     """Passes of the crease-preserving (bilateral) filter that makes a fit's normal grids, the
     dense grid's and the band's (:func:`npr_mi.field.normals.filtered_normals`); 0: a Gaussian
-    alone (``normal_grid_blur``, ``band_normal_blur``)."""
+    alone (``normal_grid_blur``, ``band_normal_blur``).  ``fast`` keeps 0: at its 64³ the
+    filter's ball has radius 1 and the normals got worse on spot and primitives (7.8 → 8.9°,
+    9.0 → 10.0°) for fandisk's gain (15.4 → 14.5°)."""
     normal_filter_blur: float = 0.4
     """Gaussian blur before the filter's passes, in voxels of a 64³ grid."""
     normal_filter_spread: float = 0.75
@@ -400,7 +402,7 @@ PRESET_TABLE = {
     "band_albedo":          (False,         False,             False, False, False),
     "lr_band":              (0.125,         0.125,             0.125, 0.125, 0.125),
     "band_normal_blur":     (0.75,          0.75,              0.75, 0.75, 0.75),
-    "normal_filter_passes": (8,             8,                 8, 0, 0),
+    "normal_filter_passes": (0,             8,                 8, 0, 0),
     "normal_filter_blur":   (0.4,           0.4,               0.4, 0.4, 0.4),
     "normal_filter_spread": (0.75,          0.75,              0.75, 0.75, 0.75),
     "normal_filter_range":  (15.0,          15.0,              15.0, 15.0, 15.0),
