@@ -18,16 +18,23 @@ def aligned(a, dtype=None) -> np.ndarray:
     every call.  Upload through this copy to keep one kernel from call to call.
     """
     a = np.asarray(a, dtype=dtype)
-    out = aligned_zeros(a.shape, a.dtype)
+    out = _aligned_empty(a.shape, a.dtype)
     out[...] = a
     return out
 
 
 def aligned_zeros(shape, dtype=np.float32) -> np.ndarray:
     """Zeros of ``shape`` in 64-byte aligned memory (see :func:`aligned`), to be filled in place."""
+    out = _aligned_empty(shape, dtype)
+    out.fill(0)
+    return out
+
+
+def _aligned_empty(shape, dtype) -> np.ndarray:
+    """An uninitialised array of ``shape`` whose data starts on a 64-byte boundary."""
     dtype = np.dtype(dtype)
     nbytes = int(np.prod(shape)) * dtype.itemsize
-    buf = np.zeros(nbytes + 64, np.uint8)
+    buf = np.empty(nbytes + 64, np.uint8)
     off = (-buf.ctypes.data) % 64
     return buf[off:off + nbytes].view(dtype).reshape(shape)
 

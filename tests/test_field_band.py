@@ -196,7 +196,8 @@ def _band_cfg(**kw):
     from npr_mi.fit.config import preset
 
     base = dict(resolutions=(8, 16), iterations=(6, 6), batch_rays=256, shadow_refresh=2, light_grid_res=8,
-                band_factor=2, band_iterations=4, refine_iterations=2, band_albedo=True)
+                band_factor=2, band_iterations=4, refine_iterations=2, band_albedo=True,
+                normal_filter_passes=8)  # the default's crease-preserving normals
     base.update(kw)
     return preset("fast", **base)
 
@@ -296,6 +297,7 @@ def test_a_fit_with_a_band_is_finite_saved_and_resumes_bit_identically(sphere_da
     f = a.field
     assert f.band is not None and set(f.band.grids) == {"sigma", "albedo", "normal"}
     assert f.meta["band"]["bricks"] == f.band.count > 0
+    assert f.meta["normal_source"] == "filtered"
     # the band changed σ (it was fitted), and the copies of a texel stayed equal
     s = f.band.grids["sigma"].ravel()
     owner = f.band.owner()

@@ -524,6 +524,7 @@ def test_refine_stage_keeps_sigma_and_shades_with_the_normal_grid(sphere_data, t
     expect = normal_grid(part.params["sigma"][..., 0], cfg, cfg.normal_grid_blur,
                          cfg.normal_sigma_sat * density_scale(sphere_data.bbox_min, sphere_data.bbox_max))
     np.testing.assert_array_equal(res.field.normal, expect)  # lr_normal 0: the grid stays fixed
+    assert cfg.normal_filter_passes == 0 and res.field.meta["normal_source"] == "smoothed"  # fast-based
     assert shades_with_normal_grid(res.field) and res.model.use_normal_grid
     assert "normal" in res.model.needed_params()
     assert ShadingModel.from_field(res.field).use_normal_grid

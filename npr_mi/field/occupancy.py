@@ -37,8 +37,9 @@ def _pool_axis(a: np.ndarray, axis: int, factor: int) -> np.ndarray:
     return np.concatenate(parts, axis=axis)
 
 
-def _max_pool(a: np.ndarray, factor: int) -> np.ndarray:
-    """:func:`_pool_axis` along every axis: the coarse cells of ``factor`` fine ones."""
+def max_pool(a: np.ndarray, factor: int) -> np.ndarray:
+    """The (Z, Y, X) mask or grid ``a`` max-pooled to cells of ``factor``³ of its voxels
+    (:func:`_pool_axis` along every axis; a partial last cell pools what it has)."""
     for axis in range(3):
         a = _pool_axis(a, axis, int(factor))
     return a
@@ -90,7 +91,7 @@ def build_occupancy(sigma: np.ndarray, factor: int = 4, threshold: float | None 
     fine = s > threshold
     if dilate > 0 and fine.any():
         fine = ndimage.binary_dilation(fine, structure=np.ones((3, 3, 3), bool), iterations=int(dilate))
-    return _max_pool(fine, factor)
+    return max_pool(fine, factor)
 
 
 def occupied_fraction(occupancy: np.ndarray) -> float:
@@ -164,7 +165,7 @@ def rays_meeting_cells(cells: np.ndarray, bbox_min, bbox_max, o: np.ndarray, d: 
     m = m.astype(bool)
     if not m.any() or len(o) == 0:
         return np.zeros(len(o), bool)
-    m = ndimage.binary_dilation(_max_pool(m, factor), structure=np.ones((3, 3, 3), bool))
+    m = ndimage.binary_dilation(max_pool(m, factor), structure=np.ones((3, 3, 3), bool))
     lo = np.asarray(bbox_min, np.float64).reshape(3)
     ext = np.asarray(bbox_max, np.float64).reshape(3) - lo
     scale = np.array(m.shape[::-1], np.float64) / ext

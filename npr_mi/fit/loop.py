@@ -66,7 +66,7 @@ import numpy as np
 from ..field.band import consolidate
 from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels
-from ..field.occupancy import _max_pool, rays_meeting_cells, sample_support
+from ..field.occupancy import max_pool, rays_meeting_cells, sample_support
 from ..field.shading_model import ShadingModel
 from ..jit import Frozen, constants, local_scatter_reductions, order_by_count, upload as upload_array
 from ..utils import grid_text, note, progress
@@ -336,7 +336,7 @@ def band_support(band, fine, coarse_shape) -> np.ndarray:
         return sample_support(band.cell_mask(shape))
     held = np.zeros(int(np.prod(band.shape)), bool)
     held[band.lattice_index()[band.owned()]] = True
-    return _max_pool(sample_support(held.reshape(band.shape) & fine), f)
+    return max_pool(sample_support(held.reshape(band.shape) & fine), f)
 
 
 def _band_bookkeeping(band, fine=None, base=None) -> dict:

@@ -304,13 +304,14 @@ def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: 
         if k in params:
             meta[k] = np.asarray(params[k], np.float64).tolist()
     sigma = params["sigma"][..., 0]
+    derived = "filtered" if cfg.normal_filter_passes > 0 else "smoothed"  # how normal_grid made it
     if "normal" in params:  # the grid the refinement stage shaded with (learned if lr_normal > 0)
         normal = params["normal"].astype(np.float32)
-        meta["normal_source"] = "learned" if cfg.lr_normal > 0 else "smoothed"
+        meta["normal_source"] = "learned" if cfg.lr_normal > 0 else derived
         meta["shaded_with_normal_grid"] = True
     elif cfg.normal_grid_blur > 0:
         normal = normal_grid(sigma, cfg, cfg.normal_grid_blur, cfg.normal_sigma_sat * ks)
-        meta["normal_source"] = "smoothed"
+        meta["normal_source"] = derived
     else:
         normal = None
     diag = float(np.linalg.norm(data.bbox_max - data.bbox_min))
