@@ -116,14 +116,15 @@ def test_npr_integrator_field_file_errors_and_relative_paths(fit_file, tmp_path)
 
 
 def test_cli_render_rgb_is_the_albedo_under_a_unit_ambient_light(tmp_path, capsys):
-    # a field under one constant white light L_a = 1 (no shadows): a Lambertian surface sends
-    # ρ·L_a = its albedo to the camera, so covered pixels show exactly the albedo
+    # a field under one constant white light L_a = 1 (no shadows, no occlusion or bounce): a
+    # Lambertian surface sends ρ·L_a = its albedo to the camera, so covered pixels show exactly the albedo
     from dataclasses import replace
 
     from npr_mi.fit import FitConfig
 
     f = field_from_sdf(sphere_sdf(radius=R), res=32, albedo=ALBEDO)
-    f = replace(f, meta={"fit_config": FitConfig().to_dict(), "background": [1.0, 1.0, 1.0],
+    cfg = FitConfig(ambient_occlusion=False, interreflection=False)
+    f = replace(f, meta={"fit_config": cfg.to_dict(), "background": [1.0, 1.0, 1.0],
                          "lights": [{"type": "constant", "radiance": [1.0, 1.0, 1.0]}]})
     path = save_field(f, tmp_path / "lit.npz")
     out = tmp_path / "rgb"

@@ -1,6 +1,6 @@
 """The shading state of a :class:`~npr_mi.field.grid.Field`: what radiance a sample sends to the camera.
 
-``c = ρ · (Σ_k E_k max(n·l_k, 0) V_k / π + L_a + E_sh(n) / π) + Σ_k f_s(n, l_k, ω_o; r) E_k max(n·l_k, 0) V_k``
+``c = ρ · (Σ_k E_k max(n·l_k, 0) V_k / π + (L_a + E_sh(n) / π) A + L_1) + Σ_k f_s(n, l_k, ω_o; r) E_k max(n·l_k, 0) V_k``
 
 with albedo ρ, σ, roughness ``r`` and (in the refinement stage) the normal grid all
 read through the field's own queries (:meth:`Field.eval_sigma` and friends: one
@@ -10,8 +10,11 @@ sampling rule, one σ sanitiser); normals ``n`` either by central differences of
 field's normal grid; the dataset's lights ``k`` (directional irradiance or point
 intensity / r², see :func:`normalize_lights`) shadowed by the transmittance ``V_k``
 toward the light (a grid, refreshed from the current σ); constant ambient radiance
-``L_a`` (casts no shadow, so no shadow grid); an optional SH environment ``E_sh`` for
-unknown lights; and a GGX specular lobe ``f_s`` with a fixed Fresnel ``F0`` (only when
+``L_a`` and an optional SH environment ``E_sh`` for unknown lights, both seen past the
+field with the cosine-weighted visibility ``A`` when :attr:`ShadingModel.ambient_occlusion` is
+set (else ``A = 1``); the light of one bounce off the field's own surface ``L_1`` when
+:attr:`ShadingModel.interreflection` is set (else 0; both grids of
+:mod:`npr_mi.field.transport`, refreshed with the shadows); and a GGX specular lobe ``f_s`` with a fixed Fresnel ``F0`` (only when
 the scene is not diffuse-only; ``f_s max(n·l, 0)`` is bounded by :data:`SPEC_COS_MAX`).
 
 The fit optimises the field's grids through :meth:`Field.bind` (Dr.Jit tensors) and
@@ -33,6 +36,7 @@ from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
 from .grid import Field, cell_centers, grid_shape, ray_box
 from .normals import central_difference_normal
 from .sh import sh_count, sh_irradiance
+from .transport import ambient_transport, extend_inward, shell_normals, surface_shell
 
 #: Upper bound of the specular lobe times the cosine, ``f_s(n, l, ω_o) max(n·l, 0)``: near
 #: roughness 0 and at grazing angles the GGX peak reaches ~1e6, so that a rare sample whose
@@ -138,7 +142,11 @@ class ShadingModel:
         self.params: dict = {}
         self.shadow: dict = {}  # light index (or 'sun', 'ao') -> mi.Texture3f of transmittance
         self.shadow_offset = 1.5  # voxels along n at which shadows are looked up
-        self.ambient_occlusion = False  # occlusion grid for the constant ambient (off: no march)
+        self.ambient_occlusion = False  # occlusion grid for the ambient (off: no march)
+        self.interreflection = False  # one-bounce grid (off: no march)
+        self.transport_directions = 32  # gathering directions per point of those grids
+        self.transport_points = 0  # lattice points the last refresh of those grids marched
+        self.transport_res = 128  # their lattice's voxels along the box's largest side, at most
         self.use_normal_grid = False  # shade with the field's normal grid instead of −∇σ
 
     @classmethod
@@ -158,6 +166,9 @@ class ShadingModel:
         model = cls(field, lights, specular=field.roughness is not None, f0=m.get("fixed_f0", 0.04),
                     sh_degree=m.get("sh_degree", 2), fit_sun="sun_dir" in m, background=bg)
         model.ambient_occlusion = bool(cfg.get("ambient_occlusion", False))
+        model.interreflection = bool(cfg.get("interreflection", False))
+        model.transport_directions = int(cfg.get("transport_directions", 32))
+        model.transport_res = int(cfg.get("transport_res", 128))
         model.use_normal_grid = shades_with_normal_grid(field)
         missing = [k for k in ("env", "sun_dir", "sun_E") if k in model.needed_params() and k not in m]
         if missing:
@@ -290,15 +301,16 @@ class ShadingModel:
                 amb += mi.Color3f(L["L"].tolist())
                 continue
             direct.append((i, l, E))
+        env = None
         if self.unknown_lights:
             K = sh_count(self.sh_degree)
             coeffs = [self._param_color("env", k) for k in range(K)]
-            irr += dr.fmax(sh_irradiance(coeffs, n, self.sh_degree), 0.0)
+            env = dr.fmax(sh_irradiance(coeffs, n, self.sh_degree), 0.0)
             if self.fit_sun:
                 l, E = self._sun()
                 direct.append(("sun", l, E))
         u_sh = None
-        if any(key in self.shadow for key, _, _ in direct) or "ao" in self.shadow:
+        if any(key in self.shadow for key, _, _ in direct) or "ao" in self.shadow or "indirect" in self.shadow:
             # Look the light's transmittance up outside the density shell of the sample
             # itself: inside the shell the path to the light crosses the same optical
             # depth the camera ray did (~1), which would darken every lit surface.
@@ -310,8 +322,16 @@ class ShadingModel:
             EV = E * V
             irr += EV * cos
             terms.append((l, EV, cos))
-        if "ao" in self.shadow:
-            amb = amb * self.shadow["ao"].eval(u_sh, active=active)[0]
+        if "ao" in self.shadow:  # the ambient and the environment, seen past the field
+            A = self.shadow["ao"].eval(u_sh, active=active)[0]
+            amb = amb * A
+            if env is not None:
+                env = env * A
+        if env is not None:
+            irr += env
+        if "indirect" in self.shadow:  # the field's own light, one bounce
+            L1 = self.shadow["indirect"].eval(u_sh, active=active)
+            amb = amb + mi.Color3f(L1[0], L1[1], L1[2])
         return irr * (1.0 / math.pi) + amb, terms
 
     # --- shadows ------------------------------------------------------------
@@ -322,19 +342,24 @@ class ShadingModel:
             keys.append("sun")
         return keys
 
-    def refresh_shadows(self, res: int = 64) -> float:
-        """Recompute the light-transmittance grids from the current σ (no gradients).
+    def refresh_shadows(self, res: int = 64, transport: bool = True) -> float:
+        """Recompute the light-transmittance grids from the current σ (no gradients), at most
+        ``res`` voxels along the box's largest side; with ``transport`` also the occlusion and
+        one-bounce grids that are switched on (at most :attr:`transport_res`), else those of the
+        last refresh stay.
 
         Returns the wall seconds spent.
         """
         import time
 
         t0 = time.perf_counter()
-        self.shadow = {}
+        prev = self.shadow
+        self.shadow = {} if transport else {k: v for k, v in prev.items() if k in ("ao", "indirect")}
         keys = self.shadow_keys()
-        want_ao = self.ambient_occlusion and any(
-            L["type"] == "constant" for L in self.lights)
-        if not keys and not want_ao:
+        want_ao = self.ambient_occlusion and (self.unknown_lights or any(
+            L["type"] == "constant" for L in self.lights))
+        transport = transport and (want_ao or self.interreflection)
+        if not keys and not transport:
             return 0.0
         # the grids' voxels are about σ's, res at most along the box's largest side
         shape = self.field.sigma.shape if res >= self.resolution else grid_shape(self.bbox_min, self.bbox_max, res)
@@ -356,26 +381,62 @@ class ShadingModel:
                     l = dv / dr.fmax(tmax, 1e-8)
                 T = self._transmittance(p, l, tmax, step)
                 self.shadow[key] = self._grid_texture(T, shape)
-            if want_ao:
-                # mean transmittance over a Fibonacci sphere of directions; a point on an
-                # unoccluded flat surface sees half of them, hence the factor 2
-                K = 16
-                i = np.arange(K) + 0.5
-                zc = 1.0 - 2.0 * i / K
-                ph = np.pi * (1.0 + 5.0 ** 0.5) * i
-                rc = np.sqrt(1.0 - zc * zc)
-                V = mi.Float(0.0)
-                for k in range(K):
-                    l = mi.Vector3f(float(rc[k] * np.cos(ph[k])), float(zc[k]), float(rc[k] * np.sin(ph[k])))
-                    V += self._transmittance(p, l, mi.Float(np.inf), step)
-                self.shadow["ao"] = self._grid_texture(dr.minimum(V * (2.0 / K), 1.0), shape)
+            if transport:
+                tres = min(int(res), int(self.transport_res))
+                tshape = shape if tres >= max(shape) else grid_shape(self.bbox_min, self.bbox_max, tres)
+                if tshape != shape:
+                    c = cell_centers(self.bbox_min, self.bbox_max, tshape).reshape(-1, 3)
+                    p = mi.Point3f(*(mi.Float(aligned(c[:, k], np.float32)) for k in range(3)))
+                self._refresh_transport(tshape, c, p, prev, want_ao)
         return time.perf_counter() - t0
 
+    def _refresh_transport(self, shape, c, p, prev: dict, want_ao: bool) -> None:
+        """The ambient-occlusion (``"ao"``) and one-bounce (``"indirect"``) grids of
+        :mod:`npr_mi.field.transport` on the shadow lattice ``shape`` (points ``c``, numpy, and
+        ``p``), marched at the lattice's points near the surface.  The radiance that bounces
+        is the diffuse ``ρ D`` under the new shadow grids and the occlusion of the last refresh
+        (``prev``): the light of one bounce, not of two."""
+        f = self.field
+        h = float(np.min((self.bbox_max - self.bbox_min) / np.asarray(shape[::-1], np.float64)))
+        step = float(np.min(self.voxel_size))
+        sig = np.array(f.eval_sigma(p), np.float64).reshape(shape)
+        alpha = 1.0 - np.exp(-np.minimum(sig * step, 80.0))
+        shell, core = surface_shell(alpha)
+        idx = np.flatnonzero(shell)
+        self.transport_points = int(idx.size)
+        A = np.ones(alpha.size, np.float32)
+        L1 = np.zeros((A.size, 3), np.float32)
+        if idx.size:
+            radiance = None
+            if self.interreflection:
+                if "ao" in prev:
+                    self.shadow["ao"] = prev["ao"]
+                up = mi.Vector3f(0.0, 0.0, 1.0)
+                R = f.eval_albedo(p) * self._lighting(p, self.normal(p, up))[0]
+                self.shadow.pop("ao", None)
+                radiance = self._grid_texture(R, shape, 3)
+            q = mi.Point3f(*(mi.Float(aligned(c[idx, k], np.float32)) for k in range(3)))
+            nv = shell_normals(alpha, (self.bbox_max - self.bbox_min) / np.asarray(shape[::-1])).reshape(-1, 3)[idx]
+            n = mi.Vector3f(*(mi.Float(aligned(nv[:, k], np.float32)) for k in range(3)))
+            a, l1 = ambient_transport(f, q, n, h, self.transport_directions, radiance)
+            A[idx] = np.array(a, np.float32)
+            L1[idx] = np.array(dr.ravel(l1), np.float32).reshape(-1, 3)
+        if want_ao:
+            A = extend_inward(A.reshape(shape), core)
+            self.shadow["ao"] = self._grid_texture(mi.Float(aligned(A.reshape(-1), np.float32)), shape)
+        if self.interreflection:
+            L1 = extend_inward(L1.reshape(tuple(shape) + (3,)), core)
+            self.shadow["indirect"] = self._grid_texture(mi.Float(aligned(L1.reshape(-1), np.float32)), shape, 3)
+
     @staticmethod
-    def _grid_texture(values, shape):
+    def _grid_texture(values, shape, channels: int = 1):
+        """A linear, clamped texture over the box of the lattice ``shape`` holding ``values``
+        (an ``mi.Float`` of ``channels`` per point, or an ``mi.Color3f`` for three)."""
+        if isinstance(values, mi.Color3f):
+            values = dr.ravel(values)
         dr.eval(values)
-        return mi.Texture3f(mi.TensorXf(values, shape=tuple(int(n) for n in shape) + (1,)), use_accel=False,
-                            filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+        return mi.Texture3f(mi.TensorXf(values, shape=tuple(int(n) for n in shape) + (int(channels),)),
+                            use_accel=False, filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
 
     @dr.syntax
     def _transmittance(self, p, l, tmax, step: float):

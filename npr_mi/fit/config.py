@@ -191,9 +191,21 @@ class FitConfig:
     """Maximum resolution of the light-transmittance (shadow) grids."""
     shadow_refresh: int = 100
     """Refresh the shadow grids every this many iterations (and at each stage)."""
-    ambient_occlusion: bool = False
-    """Also shade the constant ambient with an occlusion grid (mean transmittance over 16
-    directions, refreshed with the shadow grids).  Off: constant ambient then costs no march at all."""
+    ambient_occlusion: bool = True
+    """Shade the constant ambient (and a fitted environment) with the field's cosine-weighted
+    visibility, a grid refreshed at each stage's start (:mod:`npr_mi.field.transport`).  Off in
+    ``fast``, ``lean`` and the baselines: the ambient then costs no march at all."""
+    interreflection: bool = True
+    """Add the light of one bounce off the field's own surface (its diffuse radiance gathered over
+    the hemisphere), a grid marched in the same pass as the occlusion, and once more halfway
+    through a stage that fits the albedo with σ fixed.  Off in ``fast``, ``lean`` and the
+    baselines."""
+    transport_directions: int = 32
+    """Gathering directions per lattice point of the occlusion and one-bounce grids."""
+    transport_res: int = 128
+    """Maximum resolution of the occlusion and one-bounce grids (refreshed at each stage's start:
+    they vary slowly, and one refresh marches ``transport_directions`` rays per point near the
+    surface)."""
     background: tuple = (1.0, 1.0, 1.0)
     """Known background radiance behind the object (linear RGB)."""
     sh_degree: int = 2
@@ -273,6 +285,10 @@ class FitConfig:
             raise ValueError(f"hull_threshold: must lie in [0, 1), got {self.hull_threshold}")
         if self.light_grid_res < 2:
             raise ValueError(f"light_grid_res: must be >= 2, got {self.light_grid_res}")
+        if self.transport_res < 2:
+            raise ValueError(f"transport_res: must be >= 2, got {self.transport_res}")
+        if self.transport_directions < 1:
+            raise ValueError(f"transport_directions: must be >= 1, got {self.transport_directions}")
         if self.shadow_refresh < 0:
             raise ValueError(f"shadow_refresh: must be >= 0, got {self.shadow_refresh}")
         for k in ("lr_sigma", "lr_albedo", "lr_roughness", "lr_light", "lr_normal", "lr_band",
@@ -368,7 +384,8 @@ _FIELD_TYPES = {
     "lr_band": float,
     "band_normal_blur": float, "normal_filter_passes": int, "normal_filter_blur": float,
     "normal_filter_spread": float, "normal_filter_range": float, "lr_normal": float, "specular": bool, "fixed_f0": float,
-    "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool, "background": "floats",
+    "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool,
+    "interreflection": bool, "transport_directions": int, "transport_res": int, "background": "floats",
     "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "plateau": float,
     "plateau_window": int, "frozen": "strs",
 }
@@ -411,7 +428,10 @@ PRESET_TABLE = {
     "fixed_f0":             (0.04,          0.04,              0.04, 0.04, 0.04),
     "light_grid_res":       (128,           128,               128, 128, 128),
     "shadow_refresh":       (100,           100,               100, 100, 100),
-    "ambient_occlusion":    (False,         False,             False, False, False),
+    "ambient_occlusion":    (False,         True,              True, False, False),
+    "interreflection":      (False,         True,              True, False, False),
+    "transport_directions": (32,            32,                32, 32, 32),
+    "transport_res":        (128,           128,               128, 128, 128),
     "background":           ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0)),
     "sh_degree":            (2,             2,                 2, 2, 2),
     "fit_sun":              (True,          True,              True, True, True),
@@ -439,14 +459,16 @@ PRESET_TABLE = {
 #: ``lean``, ``dense`` with half the rays per step and fewer steps (about the baseline's accuracy
 #: in a third of the default's time).
 _DENSE = {"band_factor": 0}
-_LEAN = {"band_factor": 0, "batch_rays": 4096, "iterations": (150, 150, 200), "refine_iterations": 30}
+_LEAN = {"band_factor": 0, "batch_rays": 4096, "iterations": (150, 150, 200), "refine_iterations": 30,
+         "ambient_occlusion": False, "interreflection": False}
 PRESET_TABLE = {k: v + (v[1], _DENSE.get(k, v[1]), _LEAN.get(k, v[1])) for k, v in PRESET_TABLE.items()}
 
 _PURPOSE = {
     "fast": "previews and tests of the pipeline: two stages up to 64³, fewer rays per step, "
             "no shading-refinement stage",
     "default": "the preset the accuracy targets are stated for: 32³, 64³ and 128³ grids, then the "
-               "sparse band (a 256³ lattice around the surface) and the shading refinement",
+               "sparse band (a 256³ lattice around the surface) and the shading refinement; shades with "
+               "the field's ambient occlusion and one bounce of its own light",
     "quality": "as default with more iterations and rays per step and a longer refinement",
     "baseline": "the default schedule before the marches were clipped to the occupied cells and "
                 "the stages shortened, kept as the reference of benchmarks/fit_speed.py",
@@ -459,7 +481,8 @@ _PURPOSE = {
     "lean": "as dense with 4096 rays per step, 150 steps at 32³ and 64³, 200 at 128³ and a 30-step "
             "refinement: about the accuracy of baseline (on spot, fandisk and primitives test PSNR "
             "-0.3 to +0.1 dB, normals at most 0.25° worse; better on cow, teapot and rocker-arm) in "
-            "0.55-0.65× its time and a third of the default's",
+            "0.55-0.65× its time and a third of the default's; without the default's occlusion and "
+            "one-bounce grids",
 }
 
 

@@ -109,6 +109,9 @@ def _model_for(data: FitData, cfg: FitConfig, field: Field, specular: bool | Non
     m = ShadingModel(field, data.lights, specular=spec, f0=cfg.fixed_f0, sh_degree=cfg.sh_degree,
                      fit_sun=cfg.fit_sun, background=cfg.background)
     m.ambient_occlusion = bool(cfg.ambient_occlusion)
+    m.interreflection = bool(cfg.interreflection)
+    m.transport_directions = int(cfg.transport_directions)
+    m.transport_res = int(cfg.transport_res)
     return m
 
 
@@ -395,6 +398,10 @@ def step(st: Stage, it: int) -> tuple:
     o, d, target, alpha = st.rays.batch(idx)
     jitter = upload_array(jit)
     if st.fits_sigma and it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
+        model.refresh_shadows(cfg.light_grid_res, transport=False)  # the transport grids: per stage
+    elif (not st.fits_sigma and model.interreflection and "albedo" in st.opt.keys()
+          and it == st.iterations // 2 and it > 0):
+        # σ fixed, the albedo moving: the light that bounces off it once more, halfway
         model.refresh_shadows(cfg.light_grid_res)
     if it == 1 and st.support is not None:  # σ projected into the carve by step 0
         st.integrator.set_support(st.support)
