@@ -14,8 +14,9 @@ toward the light (a grid, refreshed from the current σ); constant ambient radia
 field with the cosine-weighted visibility ``A`` when :attr:`ShadingModel.ambient_occlusion` is
 set (else ``A = 1``); the light of one bounce off the field's own surface ``L_1`` when
 :attr:`ShadingModel.interreflection` is set (else 0; both grids of
-:mod:`npr_mi.field.transport`, refreshed with the shadows); and a GGX specular lobe ``f_s`` with a fixed Fresnel ``F0`` (only when
-the scene is not diffuse-only; ``f_s max(n·l, 0)`` is bounded by :data:`SPEC_COS_MAX`).
+:mod:`npr_mi.field.transport`, see :meth:`ShadingModel.refresh_shadows`); and a GGX specular
+lobe ``f_s`` with a fixed Fresnel ``F0`` (only when the scene is not diffuse-only;
+``f_s max(n·l, 0)`` is bounded by :data:`SPEC_COS_MAX`).
 
 The fit optimises the field's grids through :meth:`Field.bind` (Dr.Jit tensors) and
 the light parameters held here; a fitted field carries this state in its ``meta``
@@ -140,7 +141,7 @@ class ShadingModel:
         self.fit_sun = bool(fit_sun) and self.unknown_lights
         self.background = tuple(float(b) for b in background)
         self.params: dict = {}
-        self.shadow: dict = {}  # light index (or 'sun', 'ao') -> mi.Texture3f of transmittance
+        self.shadow: dict = {}  # light index or 'sun' -> transmittance; 'ao', 'indirect' -> A, L_1 (mi.Texture3f)
         self.shadow_offset = 1.5  # voxels along n at which shadows are looked up
         self.ambient_occlusion = False  # occlusion grid for the ambient (off: no march)
         self.interreflection = False  # one-bounce grid (off: no march)
@@ -322,15 +323,17 @@ class ShadingModel:
             EV = E * V
             irr += EV * cos
             terms.append((l, EV, cos))
+        # the slowly varying transport grids take no gradient through where they are read
+        u_tr = dr.detach(u_sh) if u_sh is not None else None
         if "ao" in self.shadow:  # the ambient and the environment, seen past the field
-            A = self.shadow["ao"].eval(u_sh, active=active)[0]
+            A = self.shadow["ao"].eval(u_tr, active=active)[0]
             amb = amb * A
             if env is not None:
                 env = env * A
         if env is not None:
             irr += env
         if "indirect" in self.shadow:  # the field's own light, one bounce
-            L1 = self.shadow["indirect"].eval(u_sh, active=active)
+            L1 = self.shadow["indirect"].eval(u_tr, active=active)
             amb = amb + mi.Color3f(L1[0], L1[1], L1[2])
         return irr * (1.0 / math.pi) + amb, terms
 
@@ -408,14 +411,17 @@ class ShadingModel:
         L1 = np.zeros((A.size, 3), np.float32)
         if idx.size:
             radiance = None
+            q = mi.Point3f(*(mi.Float(aligned(c[idx, k], np.float32)) for k in range(3)))
             if self.interreflection:
+                # the radiance at the shell's points (a ray stops within the surface's density)
                 if "ao" in prev:
                     self.shadow["ao"] = prev["ao"]
-                up = mi.Vector3f(0.0, 0.0, 1.0)
-                R = f.eval_albedo(p) * self._lighting(p, self.normal(p, up))[0]
+                R = f.eval_albedo(q) * self._lighting(q, self.normal(q, mi.Vector3f(0.0, 0.0, 1.0)))[0]
                 self.shadow.pop("ao", None)
-                radiance = self._grid_texture(R, shape, 3)
-            q = mi.Point3f(*(mi.Float(aligned(c[idx, k], np.float32)) for k in range(3)))
+                Rg = np.zeros((A.size, 3), np.float32)
+                Rg[idx] = np.array(dr.ravel(R), np.float32).reshape(-1, 3)
+                Rg = extend_inward(Rg.reshape(tuple(shape) + (3,)), core)
+                radiance = self._grid_texture(mi.Float(aligned(Rg.reshape(-1), np.float32)), shape, 3)
             nv = shell_normals(alpha, (self.bbox_max - self.bbox_min) / np.asarray(shape[::-1])).reshape(-1, 3)[idx]
             n = mi.Vector3f(*(mi.Float(aligned(nv[:, k], np.float32)) for k in range(3)))
             a, l1 = ambient_transport(f, q, n, h, self.transport_directions, radiance)

@@ -5,7 +5,10 @@ Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
 1. grids at resolution ``R_s`` (stage 0: σ from the visual hull of the masks, albedo
    0.5; later stages: the previous stage resampled with ``dr.resample``), held by one
    :class:`~npr_mi.field.grid.Field` whose grids are bound to the optimiser's tensors;
-2. shadow grids from the current σ (refreshed every ``shadow_refresh`` steps);
+2. shadow grids from the current σ (refreshed every ``shadow_refresh`` steps), and with
+   ``ambient_occlusion`` / ``interreflection`` the occlusion and one-bounce grids of
+   :mod:`npr_mi.field.transport` (per stage; the bounce also halfway through a stage that fits
+   the albedo with σ fixed);
 3. ``iterations[s]`` calls of :func:`step` (fewer once the loss is flat, with
    :attr:`FitConfig.plateau` set, see :func:`plateaued`): ``batch_rays`` random training rays (seeded
    by ``(seed, stage, step)``) rendered with the ``field_fit`` integrator (primal), the
@@ -57,6 +60,7 @@ import math
 import os
 import time
 from dataclasses import dataclass, fields
+from dataclasses import field as dataclass_field
 from pathlib import Path
 
 import drjit as dr
@@ -88,7 +92,8 @@ class FitResult:
     field : Field
         The fitted grids; ``meta`` holds the config, lights, environment and stats.
     model : ShadingModel
-        ``ShadingModel.from_field(field)``: the shading state the field carries (renders the fit).
+        ``ShadingModel.from_field(field)``, made on first use: the shading state the field carries
+        (renders the fit).
     params : dict
         Final parameters as numpy arrays (grids ``(Z, Y, X, C)``).
     stats : list of dict
@@ -98,9 +103,16 @@ class FitResult:
     """
 
     field: Field
-    model: ShadingModel
     params: dict
     stats: list
+    _model: ShadingModel | None = dataclass_field(default=None, repr=False)
+
+    @property
+    def model(self) -> ShadingModel:
+        # built on first use: its light grids cost a march the fit's caller may not need
+        if self._model is None:
+            self._model = ShadingModel.from_field(self.field)
+        return self._model
 
 
 # ----------------------------------------------------------------- model ---
@@ -281,7 +293,14 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         if rays.pool_cache.get("key") != key:  # the refinement shares the band stage's support
             rays.pool_cache = {"key": key, "pool": rays_meeting(rays, m, data.bbox_min, data.bbox_max)}
         pool = rays.pool_cache["pool"]
-    model.refresh_shadows(cfg.light_grid_res)
+    # the transport grids (occlusion, bounce) at the start of the cheap coarse stages and of
+    # the band; the last dense stage keeps the coarser stage's, and a refinement that fits the
+    # albedo makes its own halfway (see step)
+    n_it0 = cfg.refine_iterations if refine else cfg.band_iterations if in_band else cfg.iterations[index]
+    mid = refine and model.interreflection and "albedo" in opt.keys() and n_it0 >= 2
+    fresh = (in_band or (not refine and R < cfg.transport_res) or not mid and refine
+             or not ({"ao", "indirect"} & set(model.shadow)))
+    model.refresh_shadows(cfg.light_grid_res, transport=fresh)
     normal_ref = None
     if "normal" in opt.keys() and cfg.weights.normal_prior > 0:
         normal_ref = upload_array(normal0, mi.TensorXf)
@@ -399,9 +418,9 @@ def step(st: Stage, it: int) -> tuple:
     jitter = upload_array(jit)
     if st.fits_sigma and it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
         model.refresh_shadows(cfg.light_grid_res, transport=False)  # the transport grids: per stage
-    elif (not st.fits_sigma and model.interreflection and "albedo" in st.opt.keys()
+    elif (st.refine and model.interreflection and "albedo" in st.opt.keys()
           and it == st.iterations // 2 and it > 0):
-        # σ fixed, the albedo moving: the light that bounces off it once more, halfway
+        # the refinement (σ fixed, the albedo moving): the light that bounces off it, halfway
         model.refresh_shadows(cfg.light_grid_res)
     if it == 1 and st.support is not None:  # σ projected into the carve by step 0
         st.integrator.set_support(st.support)
@@ -708,7 +727,7 @@ def fit_field(data: FitData, config: FitConfig | None = None, seed: int = 0,
         if stop_after_stage is not None and index >= stop_after_stage:
             break
     field = result_field(params, cfg, data, seed, stats, spec)
-    return FitResult(field, ShadingModel.from_field(field), params, stats)
+    return FitResult(field, params, stats)
 
 
 def fit(dataset, out_path, preset: str = "default", resume: bool = False, seed: int = 0,
