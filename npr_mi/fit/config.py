@@ -193,19 +193,19 @@ class FitConfig:
     """Refresh the shadow grids every this many iterations (and at each stage)."""
     ambient_occlusion: bool = True
     """Shade the constant ambient (and a fitted environment) with the field's cosine-weighted
-    visibility, a grid refreshed at each stage's start (:mod:`npr_mi.field.transport`).  Off in
-    ``fast``, ``lean`` and the baselines: the ambient then costs no march at all."""
+    visibility, a grid (:mod:`npr_mi.field.transport`) refreshed at the start of the stages coarser
+    than ``transport_res`` and of the band, and halfway through the refinement.  Off in ``fast``,
+    ``lean`` and the baselines: the ambient then costs no march at all."""
     interreflection: bool = True
     """Add the light of one bounce off the field's own surface (its diffuse radiance gathered over
-    the hemisphere), a grid marched in the same pass as the occlusion, and once more halfway
-    through a stage that fits the albedo with σ fixed.  Off in ``fast``, ``lean`` and the
-    baselines."""
+    the hemisphere), a grid marched in the same pass as the occlusion, when the occlusion's is.
+    Off in ``fast``, ``lean`` and the baselines."""
     transport_directions: int = 32
     """Gathering directions per lattice point of the occlusion and one-bounce grids."""
     transport_res: int = 128
-    """Maximum resolution of the occlusion and one-bounce grids (refreshed at each stage's start:
-    they vary slowly, and one refresh marches ``transport_directions`` rays per point near the
-    surface)."""
+    """Maximum resolution of the occlusion and one-bounce grids (they vary slowly, and one refresh
+    marches ``transport_directions`` rays per lattice point near the surface: 3.6 s at 128 on
+    spot, ``benchmarks/transport.py``)."""
     background: tuple = (1.0, 1.0, 1.0)
     """Known background radiance behind the object (linear RGB)."""
     sh_degree: int = 2

@@ -7,8 +7,8 @@ Per stage ``s`` of :attr:`FitConfig.resolutions` (:func:`begin_stage`):
    :class:`~npr_mi.field.grid.Field` whose grids are bound to the optimiser's tensors;
 2. shadow grids from the current σ (refreshed every ``shadow_refresh`` steps), and with
    ``ambient_occlusion`` / ``interreflection`` the occlusion and one-bounce grids of
-   :mod:`npr_mi.field.transport` (per stage; the bounce also halfway through a stage that fits
-   the albedo with σ fixed);
+   :mod:`npr_mi.field.transport` (at the start of the stages coarser than ``transport_res`` and
+   of the band, and halfway through the refinement);
 3. ``iterations[s]`` calls of :func:`step` (fewer once the loss is flat, with
    :attr:`FitConfig.plateau` set, see :func:`plateaued`): ``batch_rays`` random training rays (seeded
    by ``(seed, stage, step)``) rendered with the ``field_fit`` integrator (primal), the
