@@ -8,8 +8,7 @@ import pytest
 
 from npr_mi.field.grid import Field
 from npr_mi.field.shading_model import ShadingModel
-from npr_mi.field.transport import (ambient_transport, cosine_directions, extend_inward, shell_normals,
-                                    surface_shell)
+from npr_mi.field.transport import ambient_transport, cosine_directions, extend_inward, surface_shell
 
 RES = 48
 GAP = 0.25  # half the distance between the plates
@@ -62,7 +61,7 @@ def test_occlusion_between_plates_is_the_analytic_view_factor():
     assert A[0] == pytest.approx(1.0, abs=1e-6) and L1[0][0] == pytest.approx(0.0, abs=1e-6)
 
 
-def test_shell_and_its_normals():
+def test_shell_core_and_fill():
     c = -1.0 + (np.arange(32) + 0.5) * (2.0 / 32)
     z, y, x = np.meshgrid(c, c, c, indexing="ij")
     r = np.sqrt(x * x + y * y + z * z)
@@ -80,10 +79,6 @@ def test_shell_and_its_normals():
     ext = extend_inward(v, core)
     assert (ext[~core] == v[~core]).all()
     assert np.all((ext[core] > 0.5 - 3.5 * 2.0 / 32) & (ext[core] < 0.5))
-    n = shell_normals(alpha, np.full(3, 2.0 / 32))
-    radial = np.stack([x, y, z], -1) / r[..., None]
-    cos = np.einsum("...i,...i", n, radial)[shell]
-    assert cos.min() > 0.85 and cos.mean() > 0.97, (cos.min(), cos.mean())  # outward (a voxel staircase)
     with pytest.raises(ValueError, match="alpha"):
         surface_shell(alpha[0])
     with pytest.raises(ValueError, match="outside"):

@@ -35,9 +35,9 @@ import numpy as np
 from ..jit import aligned, safe_normalize, upload
 from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
 from .grid import Field, cell_centers, grid_shape, ray_box
-from .normals import central_difference_normal
+from .normals import central_difference_normal, smoothed_normals
 from .sh import sh_count, sh_irradiance
-from .transport import ambient_transport, extend_inward, shell_normals, surface_shell
+from .transport import ambient_transport, extend_inward, surface_shell
 
 #: Upper bound of the specular lobe times the cosine, ``f_s(n, l, ω_o) max(n·l, 0)``: near
 #: roughness 0 and at grazing angles the GGX peak reaches ~1e6, so that a rare sample whose
@@ -422,7 +422,9 @@ class ShadingModel:
                 Rg[idx] = np.array(dr.ravel(R), np.float32).reshape(-1, 3)
                 Rg = extend_inward(Rg.reshape(tuple(shape) + (3,)), core)
                 radiance = self._grid_texture(mi.Float(aligned(Rg.reshape(-1), np.float32)), shape, 3)
-            nv = shell_normals(alpha, (self.bbox_max - self.bbox_min) / np.asarray(shape[::-1])).reshape(-1, 3)[idx]
+            # the gathering directions' lobe: the blurred opacity's outward normal (+z where none)
+            nv = smoothed_normals(alpha, 1.0, 1.0).reshape(-1, 3)[idx]
+            nv[~nv.any(axis=-1)] = (0.0, 0.0, 1.0)
             n = mi.Vector3f(*(mi.Float(aligned(nv[:, k], np.float32)) for k in range(3)))
             a, l1 = ambient_transport(f, q, n, h, self.transport_directions, radiance)
             A[idx] = np.array(a, np.float32)

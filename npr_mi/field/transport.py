@@ -94,18 +94,6 @@ def extend_inward(values: np.ndarray, solid: np.ndarray) -> np.ndarray:
     return np.where(solid.reshape(solid.shape + (1,) * (values.ndim - 3)), out, values)
 
 
-def shell_normals(alpha: np.ndarray, voxel, blur: float = 1.0) -> np.ndarray:
-    """Outward unit normals (x, y, z) of the (Z, Y, X) opacity grid ``alpha`` with voxel size
-    ``voxel`` (x, y, z): ``-∇`` of ``alpha`` under a Gaussian of ``blur`` voxels, defined a few
-    voxels to either side of the surface; ``+z`` where the gradient vanishes.  Shape (Z, Y, X, 3)."""
-    g = ndimage.gaussian_filter(np.asarray(alpha, np.float32), float(blur), mode="nearest")
-    gz, gy, gx = np.gradient(g)
-    v = -np.stack([gx / voxel[0], gy / voxel[1], gz / voxel[2]], axis=-1)
-    norm = np.linalg.norm(v, axis=-1, keepdims=True)
-    ok = norm > 1e-6 * float(np.max(norm, initial=0.0)) + 1e-30
-    return np.where(ok, v / np.where(ok, norm, 1.0), np.array([0.0, 0.0, 1.0], np.float32)).astype(np.float32)
-
-
 def gather(field, p, omega, step, radiance=None):
     """March from world points ``p`` along unit directions ``omega`` through ``field``'s σ.
 
