@@ -204,7 +204,7 @@ class FitConfig:
     """Gathering directions per lattice point of the occlusion and one-bounce grids."""
     transport_res: int = 128
     """Maximum resolution of the occlusion and one-bounce grids (they vary slowly, and one refresh
-    marches ``transport_directions`` rays per lattice point near the surface: 3.6 s at 128 on
+    marches ``transport_directions`` rays per lattice point near the surface: 4.0 s at 128 on
     spot, ``benchmarks/transport.py``)."""
     background: tuple = (1.0, 1.0, 1.0)
     """Known background radiance behind the object (linear RGB)."""

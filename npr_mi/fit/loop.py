@@ -167,6 +167,9 @@ class Stage:
     ``None`` when no atlas is fitted (no band, or a refinement with σ's residual fixed)."""
     kind: str = "grid"
     """``grid``, ``band`` or ``refine``."""
+    bounce_midway: bool = False
+    """Refresh the transport grids halfway through the stage (a refinement that fits the albedo
+    with the bounce on: the light that bounces off the albedo moves with it)."""
     freeze: bool = False
     """Replay the steps after the first as frozen functions (:func:`_frozen_step`)."""
     frozen: object = None
@@ -293,19 +296,18 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         if rays.pool_cache.get("key") != key:  # the refinement shares the band stage's support
             rays.pool_cache = {"key": key, "pool": rays_meeting(rays, m, data.bbox_min, data.bbox_max)}
         pool = rays.pool_cache["pool"]
+    n_it = (cfg.refine_iterations if refine else cfg.band_iterations if in_band
+            else cfg.iterations[index])
     # the transport grids (occlusion, bounce) at the start of the cheap coarse stages and of
     # the band; the last dense stage keeps the coarser stage's, and a refinement that fits the
     # albedo makes its own halfway (see step)
-    n_it0 = cfg.refine_iterations if refine else cfg.band_iterations if in_band else cfg.iterations[index]
-    mid = refine and model.interreflection and "albedo" in opt.keys() and n_it0 >= 2
-    fresh = (in_band or (not refine and R < cfg.transport_res) or not mid and refine
+    midway = refine and model.interreflection and "albedo" in opt.keys() and n_it >= 2
+    fresh = (in_band or (not refine and R < cfg.transport_res) or (refine and not midway)
              or not ({"ao", "indirect"} & set(model.shadow)))
     model.refresh_shadows(cfg.light_grid_res, transport=fresh)
     normal_ref = None
     if "normal" in opt.keys() and cfg.weights.normal_prior > 0:
         normal_ref = upload_array(normal0, mi.TensorXf)
-    n_it = (cfg.refine_iterations if refine else cfg.band_iterations if in_band
-            else cfg.iterations[index])
     # TV over the pairs that can differ: those touching a texel that may hold density
     # (exact for σ, zero elsewhere; albedo and roughness matter only there)
     pairs = None
@@ -318,7 +320,7 @@ def begin_stage(index: int, params: dict, data: FitData, cfg: FitConfig, model: 
         surface = _surface(params["sigma"][..., 0], data, cfg, R)
     return Stage(index, R, refine, n_it, model, integrator, opt, fixed, carve, normal_ref, cfg,
                  rays, seed, support=support, tv_pairs=pairs, surface=surface, band=band, kind=kind,
-                 density_scale=k_density, pool=pool), params
+                 density_scale=k_density, pool=pool, bounce_midway=midway), params
 
 
 def rays_meeting(rays: Rays, support, bbox_min, bbox_max) -> np.ndarray | None:
@@ -417,10 +419,8 @@ def step(st: Stage, it: int) -> tuple:
     o, d, target, alpha = st.rays.batch(idx)
     jitter = upload_array(jit)
     if st.fits_sigma and it > 0 and cfg.shadow_refresh > 0 and it % cfg.shadow_refresh == 0:
-        model.refresh_shadows(cfg.light_grid_res, transport=False)  # the transport grids: per stage
-    elif (st.refine and model.interreflection and "albedo" in st.opt.keys()
-          and it == st.iterations // 2 and it > 0):
-        # the refinement (σ fixed, the albedo moving): the light that bounces off it, halfway
+        model.refresh_shadows(cfg.light_grid_res, transport=False)  # transport: see begin_stage
+    elif st.bounce_midway and it == st.iterations // 2:
         model.refresh_shadows(cfg.light_grid_res)
     if it == 1 and st.support is not None:  # σ projected into the carve by step 0
         st.integrator.set_support(st.support)
