@@ -620,7 +620,7 @@ def _render_swapped(out, render, keep=()):
     import tempfile
     from pathlib import Path
 
-    from npr_mi.utils import remove_stale_temporaries, temp_prefix, write_json
+    from npr_mi.utils import raise_if_interrupted, remove_stale_temporaries, temp_prefix, write_json
 
     global _RENDER_FILE
     if _RENDER_FILE is None:
@@ -659,6 +659,7 @@ def _render_swapped(out, render, keep=()):
             p = out / name
             if Path(os.path.realpath(p)) not in keep and p.is_file():
                 p.unlink()
+        raise_if_interrupted()
         for name in new:
             os.replace(tmp / name, out / name)
         os.replace(info_path, out / "render.json")
@@ -751,7 +752,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     global _INTERRUPTED
+    from npr_mi.utils import clear_interrupt
+
     args, _INTERRUPTED = None, False
+    clear_interrupt()
     sys.unraisablehook = _quiet_unraisable
     watchdog = _arm_interrupt_watchdog() if argv is None else None  # the command line itself
     try:
@@ -824,6 +828,7 @@ def _arm_interrupt_watchdog():
         os.close(r)
         os.close(w)
         return None
+    handler = signal.signal(signal.SIGINT, _on_sigint)
     done = threading.Event()
 
     def watch():
@@ -847,11 +852,22 @@ def _arm_interrupt_watchdog():
 
     def disarm():
         done.set()
+        with contextlib.suppress(ValueError, OSError, TypeError):
+            signal.signal(signal.SIGINT, handler)
         with contextlib.suppress(ValueError, OSError):
             signal.set_wakeup_fd(previous)
         os.close(w)
 
     return disarm
+
+
+def _on_sigint(signum, frame):
+    """SIGINT: remember the request (no output is published after it, see
+    :func:`npr_mi.utils.raise_if_interrupted`), then raise KeyboardInterrupt as Python does."""
+    from npr_mi.utils import request_interrupt
+
+    request_interrupt()
+    raise KeyboardInterrupt
 
 
 def _interrupted(e: BaseException) -> bool:
@@ -880,7 +896,18 @@ def _stop_interrupted() -> int:
 
 def _quiet_unraisable(unraisable):
     """Errors in destructors after a failed write (a writer closing its file again) or of objects an
-    interrupt left half-built (an image writer stopped inside its constructor) are not news."""
+    interrupt left half-built (an image writer stopped inside its constructor) are not news.
+
+    A Ctrl-C that lands inside a destructor or a weak-reference callback raises its
+    KeyboardInterrupt there, where Python reports it and carries on.  It is recorded instead
+    (:func:`npr_mi.utils.request_interrupt`): the run then publishes no output, and the
+    interrupt watchdog ends it if it goes on.
+    """
+    if isinstance(unraisable.exc_value, KeyboardInterrupt):
+        from npr_mi.utils import request_interrupt
+
+        request_interrupt()
+        return
     if _INTERRUPTED or isinstance(unraisable.exc_value, OSError):
         return
     sys.__unraisablehook__(unraisable)

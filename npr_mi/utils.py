@@ -181,6 +181,35 @@ def check_max(name: str, value, hi, why: str = "") -> None:
         raise ValueError(f"{name}: at most {hi:g}{extra}, got {value:g}")
 
 
+# -------------------------------------------------------------- interrupts ---
+_INTERRUPT_REQUESTED = False
+
+
+def request_interrupt() -> None:
+    """Record that the user asked the run to stop (Ctrl-C): :func:`raise_if_interrupted`
+    then refuses to publish an output.  ``npr_mi.cli`` calls it from its SIGINT handler."""
+    global _INTERRUPT_REQUESTED
+    _INTERRUPT_REQUESTED = True
+
+
+def clear_interrupt() -> None:
+    """Forget an earlier :func:`request_interrupt` (a new run starts)."""
+    global _INTERRUPT_REQUESTED
+    _INTERRUPT_REQUESTED = False
+
+
+def raise_if_interrupted() -> None:
+    """Raise KeyboardInterrupt when an interrupt was requested and not acted on.
+
+    Called just before an output is renamed into place.  A KeyboardInterrupt can be lost on the
+    way, e.g. when it is raised inside an object's destructor or a weak-reference callback
+    (Python then reports it and goes on); checked here, such an interrupt still stops the run
+    before it publishes anything.
+    """
+    if _INTERRUPT_REQUESTED:
+        raise KeyboardInterrupt
+
+
 # ------------------------------------------------------------- temporaries ---
 #: (folder, name prefix) of every temporary this process may hold, and its output locks: what
 #: :func:`remove_own_temporaries` clears when a run has to stop at once.
@@ -309,6 +338,7 @@ def atomic_path(path, suffix: str | None = None):
     try:
         yield Path(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual file mode
+        raise_if_interrupted()
         os.replace(tmp, path)
     except OSError as e:
         with contextlib.suppress(FileNotFoundError):

@@ -362,6 +362,57 @@ def test_ctrl_c_stops_a_run_stuck_in_native_code(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+_LOST = r"""
+import os, signal, sys
+from pathlib import Path
+from npr_mi import cli
+from npr_mi.utils import atomic_path
+
+CASE = sys.argv[1]
+
+class Reader:
+    def __del__(self):
+        raise KeyboardInterrupt  # as when Ctrl-C lands while a destructor runs
+
+def lost(args):
+    if CASE == "destructor":
+        Reader()  # collected at once: Python reports the KeyboardInterrupt and carries on
+    else:
+        try:  # a library that swallows the KeyboardInterrupt of a real SIGINT
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(10000):
+                pass
+        except KeyboardInterrupt:
+            pass
+    for _ in range(10000):
+        pass
+    with atomic_path(Path("o.npz")) as tmp:
+        Path(tmp).write_text("complete")
+    print("published", flush=True)
+
+real = cli.build_parser
+def parser():
+    p = real()
+    parse = p.parse_args
+    p.parse_args = lambda argv=None: type(parse(argv))(**{**vars(parse(argv)), "func": lost})
+    return p
+cli.build_parser = parser
+sys.argv = ["npr-mi", "--quiet", "fit", "ds", "o.npz"]
+sys.exit(cli.main())
+"""
+
+
+@pytest.mark.parametrize("case", ["destructor", "swallowed"])
+def test_a_lost_interrupt_still_stops_the_run(tmp_path, case):
+    """A Ctrl-C whose KeyboardInterrupt is lost on the way (raised inside a destructor, or caught by
+    a library) still ends the run: exit 130, one line, and the output it was writing is not
+    published."""
+    p = subprocess.run([sys.executable, "-c", _LOST, case], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=120)
+    assert (p.returncode, p.stderr, p.stdout) == (130, "npr-mi: interrupted\n", ""), (p.returncode, p.stderr)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_interrupt_inside_a_constructor_stays_one_line(monkeypatch, capsys):
     """SIGINT can land inside a writer's constructor (imageio's Pillow plugin, before its buffers
     exist); its destructor then fails when the object is collected. That is not news after an

@@ -140,8 +140,9 @@ def _check_replaceable(out: Path) -> bool:
 
 def _swap(tmp: Path, out: Path) -> None:
     """Put the finished folder ``tmp`` at ``out``, replacing an earlier render set as a whole."""
-    from ..utils import temp_prefix
+    from ..utils import raise_if_interrupted, temp_prefix
 
+    raise_if_interrupted()
     if _check_replaceable(out):
         old = out.with_name(temp_prefix(out).replace(".tmp-", ".old-") + "x")
         os.replace(out, old)

@@ -322,6 +322,9 @@ def _prepare_out(out: Path) -> Path:
 
 def _commit(tmp: Path, out: Path) -> None:
     """Move the finished temporary folder onto ``out`` (replacing an old one)."""
+    from ..utils import raise_if_interrupted
+
+    raise_if_interrupted()
     names = sorted({p.name for p in tmp.iterdir()} | {MARKER})
     (tmp / MARKER).write_text(json.dumps(names) + "\n")
     _publish_permissions(tmp)

@@ -58,7 +58,7 @@ def plain_copy(src, dst, lights: bool = False) -> Path:
         image is missing, or ``lights`` is set and ``src`` has no ``lights.json``.  The message
         names the file.
     """
-    from npr_mi.utils import remove_stale_temporaries, temp_prefix
+    from npr_mi.utils import raise_if_interrupted, remove_stale_temporaries, temp_prefix
 
     src, dst = Path(src), Path(dst)
     if not (src / "transforms_train.json").is_file():
@@ -111,6 +111,7 @@ def plain_copy(src, dst, lights: bool = False) -> Path:
             os.chmod(dirpath, 0o777 & ~umask)
             for f in filenames:
                 os.chmod(os.path.join(dirpath, f), 0o666 & ~umask)
+        raise_if_interrupted()
         if dst.exists():
             dst.rmdir()
         os.replace(tmp, dst)
