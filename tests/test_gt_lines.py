@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from npr_mi.data import Camera, look_at
-from npr_mi.data.gt_lines import edge_adjacency, mesh_lines
+from npr_mi.data.gt_lines import _scene_meshes, edge_adjacency, intersection_lines, mesh_lines
 
 FOV = math.radians(45.0)
 
@@ -234,3 +234,61 @@ def test_mesh_lines_validates_arguments():
         mesh_lines(cube_scene(), "cam")
     with pytest.raises(ValueError, match="samples_per_pixel"):
         mesh_lines(cube_scene(), cam, samples_per_pixel=0)
+
+
+# ------------------------------------------------------------ intersection lines ---
+def _boxes(*boxes):
+    """A scene of cubes, each ``(scale (3,), translate (3,), rotate_z_deg)``."""
+    d = {"type": "scene"}
+    for i, (sc, tr, rz) in enumerate(boxes):
+        T = mi.ScalarTransform4f().translate(list(tr)).rotate([0, 0, 1], rz).scale(list(sc))
+        d[f"box{i}"] = {"type": "cube", "to_world": T}
+    return mi.load_dict(d)
+
+
+def _segments(scene, crease_deg=30.0):
+    meshes, _ = _scene_meshes(scene, False)
+    return intersection_lines(meshes, crease_deg)
+
+
+SLAB = ((1.5, 0.2, 1.5), (0.0, 0.0, 0.0), 0.0)               # top face at y = 0.2
+
+
+def test_intersection_lines_of_a_box_through_a_slab():
+    a, b = _segments(_boxes(SLAB, ((0.4, 0.4, 0.4), (0.0, 0.0, 0.0), 0.0)))
+    # the small box's four sides cross the slab's top and bottom faces: two squares of side 0.8
+    assert np.sum(np.linalg.norm(b - a, axis=1)) == pytest.approx(2 * 4 * 0.8, rel=1e-6)
+    for p in (a, b):
+        np.testing.assert_allclose(np.abs(p[:, 1]), 0.2, atol=1e-6)
+        on_side = np.isclose(np.abs(p[:, 0]), 0.4, atol=1e-6) | np.isclose(np.abs(p[:, 2]), 0.4, atol=1e-6)
+        assert on_side.all() and np.abs(p[:, [0, 2]]).max() <= 0.4 + 1e-6
+    # in a view, the two sides that face the camera meet the slab's top along crease lines
+    res = 128
+    cam = Camera(look_at((2.0, 3.0, 2.5)), res, res, FOV)
+    crease = mesh_lines(_boxes(SLAB, ((0.4, 0.4, 0.4), (0.0, 0.0, 0.0), 0.0)), cam)["crease"]
+    ends, _ = cam.project(np.array([[0.4, 0.2, -0.4], [0.4, 0.2, 0.4], [-0.4, 0.2, 0.4]]))
+    p = pixel_centres(crease)
+    near = np.minimum(seg_dist(p, ends[0], ends[1]), seg_dist(p, ends[1], ends[2])) <= 1.0
+    expected = np.abs(ends[1] - ends[0]).max() + np.abs(ends[2] - ends[1]).max()
+    assert abs(near.sum() - expected) <= 4, (near.sum(), expected)   # no mesh edge lies there
+
+
+def test_intersection_lines_where_parts_touch_and_at_shallow_angles():
+    # a box standing on the slab meets it along its bottom square; its coplanar bottom draws nothing
+    a, b = _segments(_boxes(SLAB, ((0.4, 0.4, 0.4), (0.0, 0.6, 0.0), 0.0)))
+    assert np.sum(np.linalg.norm(b - a, axis=1)) == pytest.approx(4 * 0.8, rel=1e-6)
+    np.testing.assert_allclose(a[:, 1], 0.2, atol=1e-6)
+    # a sheet through the slab's top at 10 degrees bends the surface by less than the crease angle
+    for deg, crease_deg, n in ((10.0, 30.0, 0), (10.0, 5.0, 2), (45.0, 30.0, 2)):
+        t = math.radians(deg)
+        sheet = make_mesh("sheet", [[-math.cos(t), 0.2 - math.sin(t), -1], [math.cos(t), 0.2 + math.sin(t), -1],
+                                    [math.cos(t), 0.2 + math.sin(t), 1], [-math.cos(t), 0.2 - math.sin(t), 1]],
+                          [[0, 2, 1], [0, 3, 2]])
+        slab = _boxes(SLAB).shapes()[0]
+        a, b = _segments(mi.load_dict({"type": "scene", "slab": slab, "sheet": sheet}), crease_deg)
+        assert len(a) >= n and (n == 0) == (len(a) == 0), (deg, crease_deg, len(a))
+        if n:  # across the slab's top (z = -1 .. 1), and at 45 degrees across its bottom too
+            assert np.sum(np.linalg.norm(b - a, axis=1)) == pytest.approx(2.0 if deg < 30 else 4.0, rel=1e-6)
+    # one part alone, or two parts far apart: nothing
+    assert len(_segments(_boxes(SLAB))[0]) == 0
+    assert len(_segments(_boxes(SLAB, ((0.4, 0.4, 0.4), (0.0, 3.0, 0.0), 0.0)))[0]) == 0

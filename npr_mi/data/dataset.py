@@ -72,7 +72,8 @@ from .parsers import Dataset, DatasetError, load_dataset, read_image  # noqa: F4
 from .parsers.nerf_synthetic import GT_LAYERS  # noqa: F401
 
 FORMAT = "npr-mi-dataset"
-VERSION = 1
+#: 2: the crease maps also hold the lines where separate parts meet (``gt_lines.intersection_lines``).
+VERSION = 2
 SPLITS = ("train", "test")
 LINE_TYPES = ("silhouette", "crease", "border")
 #: Written into every dataset folder: ``--overwrite`` replaces only folders that hold it (JSON list of the

@@ -9,7 +9,10 @@ silhouette
     perspective contour generator, not the one of the view direction;
 crease
     an edge whose adjacent face normals make an angle above ``crease_deg``
-    (and edges shared by more than two faces);
+    (and edges shared by more than two faces), and the lines where separate
+    parts pass through or stand on each other with their faces at such an
+    angle (:func:`intersection_lines`: no edge of either mesh, but a crease of
+    the surface one sees);
 border
     an edge with a single adjacent face.
 
@@ -47,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MeshEdges", "edge_adjacency", "mesh_lines", "LINE_TYPES"]
+__all__ = ["MeshEdges", "edge_adjacency", "intersection_lines", "mesh_lines", "LINE_TYPES"]
 
 #: The line maps returned by :func:`mesh_lines`, in priority order.
 LINE_TYPES = ("silhouette", "border", "crease")
@@ -137,17 +140,7 @@ def edge_adjacency(vertices, faces, weld_tol: float = 1e-6) -> MeshEdges:
     if not weld_tol >= 0:
         raise ValueError(f"weld_tol: must be >= 0, got {weld_tol}")
 
-    # --- weld by quantised position ------------------------------------
-    if len(v):
-        diag = float(np.linalg.norm(v.max(0) - v.min(0)))
-        step = weld_tol * diag
-        q = np.round(v / step).astype(np.int64) if step > 0 else v
-        _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
-        inverse = inverse.reshape(-1)
-        v = v[first]
-        f = inverse[f]
-    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
-    f = f[keep]
+    v, f = _weld(v, f, weld_tol)
     nf, nv = len(f), len(v)
 
     # --- face normals ------------------------------------------------------
@@ -189,6 +182,21 @@ def edge_adjacency(vertices, faces, weld_tol: float = 1e-6) -> MeshEdges:
     return MeshEdges(v, edges, face0, face1, flip1, count.astype(np.int64), n, cos_d, planes, valid)
 
 
+def _weld(v: np.ndarray, f: np.ndarray, weld_tol: float):
+    """Merge vertices by position quantised on ``weld_tol`` times the bounding-box diagonal; drop
+    the faces that collapse.  ``v`` (V, 3) float64, ``f`` (F, 3) int64, both validated."""
+    if len(v):
+        diag = float(np.linalg.norm(v.max(0) - v.min(0)))
+        step = weld_tol * diag
+        q = np.round(v / step).astype(np.int64) if step > 0 else v
+        _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        v = v[first]
+        f = inverse[f]
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
+    return v, f[keep]
+
+
 def _cached_adjacency(v: np.ndarray, f: np.ndarray, weld_tol: float) -> MeshEdges:
     h = hashlib.blake2b(digest_size=16)
     h.update(np.ascontiguousarray(v).view(np.uint8))
@@ -204,6 +212,154 @@ def _cached_adjacency(v: np.ndarray, f: np.ndarray, weld_tol: float) -> MeshEdge
     else:
         _CACHE.move_to_end(key)
     return hit
+
+
+# ---------------------------------------------------------------------------
+# intersection lines (view-independent)
+# ---------------------------------------------------------------------------
+_ISECT_CACHE: "OrderedDict[bytes, tuple]" = OrderedDict()
+
+
+def intersection_lines(meshes, crease_deg: float = 30.0, weld_tol: float = 1e-6):
+    """Segments where separate parts of the meshes pass through or meet each other at a crease.
+
+    Two surfaces that interpenetrate (a torus sunk into a box) or touch along a line (a stud
+    standing on a plate) meet along a curve that is no edge of either mesh, yet the visible
+    surface bends there as across a crease.  This finds those curves: for every pair of
+    triangles of *different* connected parts (welded, over all meshes), the segment their
+    planes and interiors share, kept where their normals make an angle above ``crease_deg``.
+    Coplanar pairs (faces resting on each other) have no such line and are skipped.
+
+    Parameters
+    ----------
+    meshes : list of (vertices (V, 3), faces (F, 3))
+        World-space triangle meshes.
+    crease_deg : float
+        Angle between the two faces' normals (as wound) above which the line is a crease.
+    weld_tol : float
+        Welding tolerance of the parts, as in :func:`edge_adjacency`.
+
+    Returns
+    -------
+    (pa, pb) : (N, 3) float64 arrays
+        End points of the crease segments (N may be 0).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    h = hashlib.blake2b(digest_size=16)
+    for v, f in meshes:
+        h.update(np.ascontiguousarray(v).view(np.uint8))
+        h.update(np.ascontiguousarray(f).view(np.uint8))
+    h.update(np.float64(weld_tol).tobytes())
+    h.update(np.float64(crease_deg).tobytes())
+    key = h.digest()
+    if key in _ISECT_CACHE:
+        _ISECT_CACHE.move_to_end(key)
+        return _ISECT_CACHE[key]
+
+    tris, part = [], []
+    n_parts = 0
+    for v, f in meshes:
+        v, f = _weld(np.asarray(v, np.float64), np.asarray(f, np.int64), weld_tol)
+        if not len(f):
+            continue
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])
+        g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(v), len(v)))
+        k, label = connected_components(g, directed=False)
+        tris.append(v[f])
+        part.append(label[f[:, 0]] + n_parts)
+        n_parts += k
+    empty = (np.zeros((0, 3)), np.zeros((0, 3)))
+    if n_parts < 2:
+        return _remember(key, empty)
+    T = np.concatenate(tris)                               # (F, 3 vertices, 3)
+    P = np.concatenate(part)
+    lo, hi = T.min(1), T.max(1)
+    scale = float(np.linalg.norm(hi.max(0) - lo.min(0)))
+    eps = 1e-7 * scale
+    # parts whose boxes overlap another part's box: only their triangles can meet
+    plo = np.full((n_parts, 3), np.inf)
+    phi = np.full((n_parts, 3), -np.inf)
+    np.minimum.at(plo, P, lo)
+    np.maximum.at(phi, P, hi)
+    ov = np.all((plo[:, None, :] <= phi[None, :, :] + eps) & (plo[None, :, :] <= phi[:, None, :] + eps), -1)
+    np.fill_diagonal(ov, False)
+    # triangles inside the union of the boxes of the parts they may meet
+    near = np.zeros(len(T), bool)
+    for a in np.flatnonzero(ov.any(1)):
+        others = np.flatnonzero(ov[a])
+        sel = np.flatnonzero(P == a)
+        hit = np.any(np.all((lo[sel, None, :] <= phi[None, others, :] + eps)
+                            & (plo[None, others, :] <= hi[sel, None, :] + eps), -1), 1)
+        near[sel[hit]] = True
+    idx = np.flatnonzero(near)
+    if len(idx) < 2:
+        return _remember(key, empty)
+    # candidate pairs: sweep along x, then the full box test and different parts
+    order = idx[np.argsort(lo[idx, 0], kind="stable")]
+    xs = lo[order, 0]
+    stop = np.searchsorted(xs, hi[order, 0] + eps, side="right")
+    counts = np.maximum(stop - np.arange(len(order)) - 1, 0)
+    ia = np.repeat(np.arange(len(order)), counts)
+    ib = ia + 1 + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+    a, b = order[ia], order[ib]
+    keep = (P[a] != P[b]) & np.all((lo[a] <= hi[b] + eps) & (lo[b] <= hi[a] + eps), 1)
+    a, b = a[keep], b[keep]
+    if not len(a):
+        return _remember(key, empty)
+    na = np.cross(T[a, 1] - T[a, 0], T[a, 2] - T[a, 0])
+    nb = np.cross(T[b, 1] - T[b, 0], T[b, 2] - T[b, 0])
+    la, lb = np.linalg.norm(na, axis=1), np.linalg.norm(nb, axis=1)
+    ok = (la > 0) & (lb > 0)
+    na = na / np.maximum(la, 1e-300)[:, None]
+    nb = nb / np.maximum(lb, 1e-300)[:, None]
+    cos_n = np.einsum("ij,ij->i", na, nb)
+    ok &= cos_n < math.cos(math.radians(float(crease_deg)))
+    a, b, na, nb = a[ok], b[ok], na[ok], nb[ok]
+    direction = np.cross(na, nb)
+    direction /= np.maximum(np.linalg.norm(direction, axis=1), 1e-300)[:, None]
+    ta, pa0, pa1, va = _plane_section(T[a], nb, np.einsum("ij,ij->i", nb, T[b, 0]), direction, eps)
+    tb, pb0, pb1, vb = _plane_section(T[b], na, np.einsum("ij,ij->i", na, T[a, 0]), direction, eps)
+    # the shared part of the two sections along the line of the two planes
+    start = np.where((ta[:, 0] >= tb[:, 0])[:, None], pa0, pb0)
+    end = np.where((ta[:, 1] <= tb[:, 1])[:, None], pa1, pb1)
+    length = np.minimum(ta[:, 1], tb[:, 1]) - np.maximum(ta[:, 0], tb[:, 0])
+    good = va & vb & (length > eps)
+    return _remember(key, (start[good], end[good]))
+
+
+def _remember(key, value):
+    _ISECT_CACHE[key] = value
+    while len(_ISECT_CACHE) > _CACHE_SIZE:
+        _ISECT_CACHE.popitem(last=False)
+    return value
+
+
+def _plane_section(tri, n, d, direction, eps):
+    """Where triangles ``tri`` (N, 3, 3) meet the planes ``n · x = d``: the section's extent along
+    ``direction`` (N, 2) as parameters, its two end points (N, 3) each, and whether it exists."""
+    s = np.einsum("nkj,nj->nk", tri, n) - d[:, None]       # signed distances of the vertices
+    s = np.where(np.abs(s) <= eps, 0.0, s)
+    pts, have = [], []
+    for i in range(3):                                     # vertices on the plane
+        pts.append(tri[:, i])
+        have.append(s[:, i] == 0.0)
+    for i, j in ((0, 1), (1, 2), (2, 0)):                  # edges through the plane
+        cross = s[:, i] * s[:, j] < 0.0
+        w = np.where(cross, s[:, i] / np.where(cross, s[:, i] - s[:, j], 1.0), 0.0)
+        pts.append(tri[:, i] + w[:, None] * (tri[:, j] - tri[:, i]))
+        have.append(cross)
+    pts, have = np.stack(pts, 1), np.stack(have, 1)        # (N, 6, 3), (N, 6)
+    t = np.einsum("nkj,nj->nk", pts, direction)
+    coplanar = np.all(s == 0.0, 1)
+    exists = have.any(1) & ~coplanar
+    t_lo = np.where(have, t, np.inf).min(1)
+    t_hi = np.where(have, t, -np.inf).max(1)
+    rows = np.arange(len(tri))
+    p_lo = pts[rows, np.argmin(np.where(have, t, np.inf), 1)]
+    p_hi = pts[rows, np.argmax(np.where(have, t, -np.inf), 1)]
+    return np.stack([t_lo, t_hi], 1), p_lo, p_hi, exists
 
 
 # ---------------------------------------------------------------------------
@@ -454,6 +610,11 @@ def mesh_lines(scene, camera, crease_deg: float = 30.0, *, samples_per_pixel: fl
             seg_a.append(me.vertices[e[:, 0]])
             seg_b.append(me.vertices[e[:, 1]])
             seg_type.append(np.full(len(e), ti, np.int8))
+    ia, ib = intersection_lines(meshes, crease_deg, weld_tol)
+    if len(ia):
+        seg_a.append(ia)
+        seg_b.append(ib)
+        seg_type.append(np.full(len(ia), LINE_TYPES.index("crease"), np.int8))
     for sh in spheres:
         poly = _sphere_contours(sh, origin, camera.focal)
         if poly is not None:
