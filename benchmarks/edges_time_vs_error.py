@@ -194,6 +194,16 @@ def crease_detectors(field, cams, gts, cfg: CreaseConfig | None = None, sweep_vi
         sw["normals"][nm] = _prf_rec([line_prf(field_creases(
             field, cams[i], aovs[i]["depth"], aovs[i]["opacity"] > 0.5, config=cfg, normals=nm).lines,
             gts[i], tol=TOL) for i in idx])
+    sw["outline_margin"] = {}
+    for om in (0, 1, 2, 3):  # every detector: the margin kept free of lines along outlines
+        rec = {"volume": _prf_rec([line_prf(field_creases(
+            field, cams[i], aovs[i]["depth"], aovs[i]["opacity"] > 0.5, config=cfg, outline_margin=om).lines,
+            gts[i], tol=TOL) for i in idx])}
+        for name in ("sobel", "canny"):
+            rec[name] = _prf_rec([line_prf(normal_edges(aovs[i]["normal"], aovs[i]["opacity"] > 0.5, method=name,
+                                                        depth=aovs[i]["depth"], outline_margin=om), gts[i], tol=TOL)
+                                  for i in idx])
+        sw["outline_margin"][str(om)] = rec
     out["sweep"] = sw
     return out
 
@@ -222,6 +232,9 @@ def crease_section(specs, views: int | None, cfg: CreaseConfig | None = None) ->
               + " | crease_angle: " + ", ".join(f"{k}:{v['F']:.3f}" for k, v in rec["sweep"]["crease_angle"].items())
               + " | along: " + ", ".join(f"{k}:{v['F']:.3f}" for k, v in rec["sweep"]["along"].items())
               + " | normals: " + ", ".join(f"{k}:{v['F']:.3f}" for k, v in rec["sweep"]["normals"].items()))
+        print("  sweep outline_margin (volume / sobel / canny): " + ", ".join(
+            f"{k}:{v['volume']['F']:.3f}/{v['sobel']['F']:.3f}/{v['canny']['F']:.3f}"
+            for k, v in rec["sweep"]["outline_margin"].items()))
     return res
 
 

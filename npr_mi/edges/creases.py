@@ -108,6 +108,8 @@ class CreaseConfig:
         ``normals="both"``: offset of the σ-gradient samples, in voxels (> 0).
     outline_margin : int
         Pixels within this distance of the background or of a depth discontinuity are dropped (>= 0).
+        Default 1 (crease F on the default fits of fandisk / primitives / spot: 0.761 / 0.809 /
+        0.464 against 0.717 / 0.781 / 0.414 with 2).
     min_pixels : int
         Connected line pieces (8-connected) with fewer pixels are dropped (>= 1).
     """
@@ -119,7 +121,7 @@ class CreaseConfig:
     along: int = 1
     normals: str = "both"
     offset_sigma: float = 1.0
-    outline_margin: int = 2
+    outline_margin: int = 1
     min_pixels: int = 4
 
     def validate(self) -> "CreaseConfig":
@@ -405,7 +407,7 @@ def _nms(angle, direction, dirs):
 
 
 def crease_lines(angle, direction, mask, crease_angle: float = 30.0, low: float = 0.7, directions: int = 4,
-                 depth=None, outline_margin: int = 2, min_pixels: int = 4) -> np.ndarray:
+                 depth=None, outline_margin: int = 1, min_pixels: int = 4) -> np.ndarray:
     """One-pixel crease lines from a response map (:func:`crease_response`).
 
     Parameters

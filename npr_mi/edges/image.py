@@ -10,7 +10,8 @@ Creases come from the **normal map**: the gradients of the three channels are co
 magnitude, ``|∇n| = sqrt(Σ_c |∇n_c|²)`` (Sobel), or Canny runs on each channel and the results
 are joined (Canny).  Background pixels first take the normal of the nearest object pixel, so the
 outline makes no step of its own, and lines on the outline itself (the silhouette map's business)
-are removed by keeping only pixels at least ``outline_margin`` (default 2) pixels inside the object.
+are removed by keeping only pixels at least ``outline_margin`` pixels inside the object (default: the
+detector's own reach, 1 for Sobel and 2 for Canny).
 
 Default thresholds (set on analytic spheres and cubes at 64², checked on the spot / fandisk /
 primitives test orbits at 256² by ``benchmarks/edges_time_vs_error.py``):
@@ -167,7 +168,7 @@ def depth_edges(depth, mask=None, method: str = "sobel", threshold: float | None
 
 def normal_edges(normal, mask=None, method: str = "sobel", threshold: float | None = None,
                  sigma: float | None = None, low: float | None = None, high: float | None = None,
-                 outline_margin: int = 2, depth=None, thin: bool = True) -> np.ndarray:
+                 outline_margin: int | None = None, depth=None, thin: bool = True) -> np.ndarray:
     """Crease lines from a normal map.
 
     Parameters
@@ -184,6 +185,11 @@ def normal_edges(normal, mask=None, method: str = "sobel", threshold: float | No
     outline_margin : int
         Drop pixels within this many pixels of the background (the silhouettes' business; a
         field's normals are also unreliable on its semi-transparent rim).  0 keeps everything.
+        Default (``None``): the reach of the detector's own filter, 1 for Sobel (its 3×3
+        stencil) and 2 for Canny (its Gaussian blur spreads a normal step by two pixels).
+        On the default fits of fandisk, primitives and spot, Sobel with 1 instead of 2 finds
+        the creases that run close to the outline: crease F at 1.5 px 0.773 / 0.644 / 0.415
+        against 0.710 / 0.623 / 0.366.
     depth : (H, W) array, optional
         The view's depth map: pixels within ``outline_margin`` of a depth discontinuity
         (:func:`depth_edges` on both sides) are dropped too — a normal step where depth jumps is
@@ -227,6 +233,8 @@ def normal_edges(normal, mask=None, method: str = "sobel", threshold: float | No
         e = np.zeros(m.shape, bool)
         for c in range(3):
             e |= feature.canny(n[..., c], sigma=s, low_threshold=lo, high_threshold=hi, mode="nearest")
+    if outline_margin is None:
+        outline_margin = 1 if method == "sobel" else 2
     if int(outline_margin) < 0:
         raise ValueError(f"outline_margin: must be >= 0, got {outline_margin}")
     keep = m
