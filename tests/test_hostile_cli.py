@@ -310,6 +310,17 @@ def test_sigint_is_one_line_and_exit_130(world, tmp_path):
     assert list(tmp_path.iterdir()) == []  # the half-written dataset and the lock are gone
 
 
+#: Script lines that make ``npr-mi fit`` run the script's function VERB instead of the fit.
+_AS_FIT = r"""
+real = cli.build_parser
+def parser():
+    p = real()
+    parse = p.parse_args
+    p.parse_args = lambda argv=None: type(parse(argv))(**{**vars(parse(argv)), "func": VERB})
+    return p
+cli.build_parser = parser
+"""
+
 _STUCK = r"""
 import ctypes, signal, sys
 from pathlib import Path
@@ -329,13 +340,7 @@ def stuck(args):
         print("ready", flush=True)
         libc.pthread_cond_wait(c, m)
 
-real = cli.build_parser
-def parser():
-    p = real()
-    parse = p.parse_args
-    p.parse_args = lambda argv=None: type(parse(argv))(**{**vars(parse(argv)), "func": stuck})
-    return p
-cli.build_parser = parser
+""" + _AS_FIT.replace("VERB", "stuck") + r"""
 cli.INTERRUPT_GRACE_S = 1.0
 sys.argv = ["npr-mi", "--quiet", "fit", "ds", "o.npz"]
 sys.exit(cli.main())
@@ -390,13 +395,7 @@ def lost(args):
         Path(tmp).write_text("complete")
     print("published", flush=True)
 
-real = cli.build_parser
-def parser():
-    p = real()
-    parse = p.parse_args
-    p.parse_args = lambda argv=None: type(parse(argv))(**{**vars(parse(argv)), "func": lost})
-    return p
-cli.build_parser = parser
+""" + _AS_FIT.replace("VERB", "lost") + r"""
 sys.argv = ["npr-mi", "--quiet", "fit", "ds", "o.npz"]
 sys.exit(cli.main())
 """
