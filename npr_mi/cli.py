@@ -813,7 +813,9 @@ def _arm_interrupt_watchdog():
     a wake-up pipe; a thread reading it waits :data:`INTERRUPT_GRACE_S` after a SIGINT and,
     if the run is still going, removes this process's temporaries and locks
     (:func:`npr_mi.utils.remove_own_temporaries`), says ``npr-mi: interrupted`` unless the
-    run already did, and exits 130.  Returns the function that disarms it.
+    run already did, and exits 130.  While armed, SIGINT goes to :func:`_on_sigint`, which
+    records the request before it raises KeyboardInterrupt.  Returns the function that
+    disarms it (and restores the previous handler).
     """
     import signal
     import threading
