@@ -292,3 +292,19 @@ def test_intersection_lines_where_parts_touch_and_at_shallow_angles():
     # one part alone, or two parts far apart: nothing
     assert len(_segments(_boxes(SLAB))[0]) == 0
     assert len(_segments(_boxes(SLAB, ((0.4, 0.4, 0.4), (0.0, 3.0, 0.0), 0.0)))[0]) == 0
+
+
+def test_intersection_lines_do_not_depend_on_the_pair_blocks(monkeypatch):
+    import npr_mi.data.gt_lines as gl
+
+    scene = _boxes(SLAB, ((0.4, 0.4, 0.4), (0.0, 0.0, 0.0), 0.0), ((0.3, 0.3, 0.3), (0.9, 0.3, 0.2), 20.0))
+    a, b = _segments(scene)
+    gl._ISECT_CACHE.clear()
+    monkeypatch.setattr(gl, "_PAIR_CHUNK", 5)                # a few pairs per block
+    a5, b5 = _segments(scene)
+    def key(p, q):  # the segments as rows, in one order
+        r = np.round(np.concatenate([p, q], 1), 9)
+        return r[np.lexsort(r.T[::-1])]
+
+    assert len(a) > 16 and len(a5) == len(a)
+    np.testing.assert_allclose(key(a5, b5), key(a, b))

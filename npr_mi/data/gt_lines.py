@@ -296,16 +296,7 @@ def intersection_lines(meshes, crease_deg: float = 30.0, weld_tol: float = 1e-6)
     idx = np.flatnonzero(near)
     if len(idx) < 2:
         return _remember(key, empty)
-    # candidate pairs: sweep along x, then the full box test and different parts
-    order = idx[np.argsort(lo[idx, 0], kind="stable")]
-    xs = lo[order, 0]
-    stop = np.searchsorted(xs, hi[order, 0] + eps, side="right")
-    counts = np.maximum(stop - np.arange(len(order)) - 1, 0)
-    ia = np.repeat(np.arange(len(order)), counts)
-    ib = ia + 1 + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
-    a, b = order[ia], order[ib]
-    keep = (P[a] != P[b]) & np.all((lo[a] <= hi[b] + eps) & (lo[b] <= hi[a] + eps), 1)
-    a, b = a[keep], b[keep]
+    a, b = _candidate_pairs(idx, lo, hi, P, eps)
     if not len(a):
         return _remember(key, empty)
     na = np.cross(T[a, 1] - T[a, 0], T[a, 2] - T[a, 0])
@@ -327,6 +318,39 @@ def intersection_lines(meshes, crease_deg: float = 30.0, weld_tol: float = 1e-6)
     length = np.minimum(ta[:, 1], tb[:, 1]) - np.maximum(ta[:, 0], tb[:, 0])
     good = va & vb & (length > eps)
     return _remember(key, (start[good], end[good]))
+
+
+#: Most candidate pairs :func:`_candidate_pairs` holds at once (memory stays bounded on big scenes).
+_PAIR_CHUNK = 1 << 22
+
+
+def _candidate_pairs(idx, lo, hi, part, eps):
+    """Pairs of the triangles ``idx`` of different parts whose boxes ``lo``/``hi`` overlap.
+
+    A sweep along the axis where the triangles spread most: sorted by their lower bound, each
+    triangle meets the ones that start before it ends; those pairs are made a block of
+    triangles at a time (at most about :data:`_PAIR_CHUNK` at once) and cut down at once to the
+    pairs of different parts whose boxes overlap on every axis.
+    """
+    axis = int(np.argmax(hi[idx].max(0) - lo[idx].min(0)))
+    order = idx[np.argsort(lo[idx, axis], kind="stable")]
+    stop = np.searchsorted(lo[order, axis], hi[order, axis] + eps, side="right")
+    counts = np.maximum(stop - np.arange(len(order)) - 1, 0)
+    ends = np.cumsum(counts)
+    out_a, out_b = [], []
+    first = 0
+    while first < len(order):
+        last = max(int(np.searchsorted(ends, (ends[first] - counts[first]) + _PAIR_CHUNK, side="right")),
+                   first + 1)
+        c = counts[first:last]
+        ia = np.repeat(np.arange(first, last), c)
+        ib = ia + 1 + (np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c))
+        a, b = order[ia], order[ib]
+        keep = (part[a] != part[b]) & np.all((lo[a] <= hi[b] + eps) & (lo[b] <= hi[a] + eps), 1)
+        out_a.append(a[keep])
+        out_b.append(b[keep])
+        first = last
+    return np.concatenate(out_a), np.concatenate(out_b)
 
 
 def _remember(key, value):
