@@ -283,13 +283,19 @@ def intersection_lines(meshes, crease_deg: float = 30.0, weld_tol: float = 1e-6)
     phi = np.full((n_parts, 3), -np.inf)
     np.minimum.at(plo, P, lo)
     np.maximum.at(phi, P, hi)
-    ov = np.all((plo[:, None, :] <= phi[None, :, :] + eps) & (plo[None, :, :] <= phi[:, None, :] + eps), -1)
-    np.fill_diagonal(ov, False)
+    ids = np.arange(n_parts)
+    qa, qb = _candidate_pairs(ids, plo, phi, ids, eps)
     # triangles inside the union of the boxes of the parts they may meet
     near = np.zeros(len(T), bool)
-    for a in np.flatnonzero(ov.any(1)):
-        others = np.flatnonzero(ov[a])
-        sel = np.flatnonzero(P == a)
+    by_part = np.argsort(P, kind="stable")
+    bounds = np.searchsorted(P[by_part], np.arange(n_parts + 1))
+    mine, theirs = np.concatenate([qa, qb]), np.concatenate([qb, qa])
+    order = np.argsort(mine, kind="stable")
+    mine, theirs = mine[order], theirs[order]
+    heads, starts = np.unique(mine, return_index=True)
+    for a, start, end in zip(heads, starts, np.r_[starts[1:], len(mine)]):
+        others = theirs[start:end]
+        sel = by_part[bounds[a]:bounds[a + 1]]
         hit = np.any(np.all((lo[sel, None, :] <= phi[None, others, :] + eps)
                             & (plo[None, others, :] <= hi[sel, None, :] + eps), -1), 1)
         near[sel[hit]] = True
