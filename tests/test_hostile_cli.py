@@ -290,8 +290,9 @@ def test_concurrent_datasets_exactly_one_wins(world, tmp_path):
 
 
 def test_sigint_is_one_line_and_exit_130(world, tmp_path):
+    # long enough (about a minute uninterrupted) that the interrupts below are repeated before it can end
     argv = [sys.executable, "-m", "npr_mi.cli", "--quiet", "dataset", str(world.root / "ball.xml"), "o",
-            "--views", "200", "--test-views", "2", "--res", "16", "--spp", "4"]
+            "--views", "2000", "--test-views", "2", "--res", "16", "--spp", "4"]
     p = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
     while not list(tmp_path.glob(".o.tmp-*/train/r_0.png")) and time.monotonic() - t0 < 120:
