@@ -197,21 +197,30 @@ def _weld(v: np.ndarray, f: np.ndarray, weld_tol: float):
     return v, f[keep]
 
 
-def _cached_adjacency(v: np.ndarray, f: np.ndarray, weld_tol: float) -> MeshEdges:
+def _content_key(arrays, *numbers) -> bytes:
+    """A digest of the bytes of ``arrays`` and of ``numbers``: the key of the caches below."""
     h = hashlib.blake2b(digest_size=16)
-    h.update(np.ascontiguousarray(v).view(np.uint8))
-    h.update(np.ascontiguousarray(f).view(np.uint8))
-    h.update(np.float64(weld_tol).tobytes())
-    key = h.digest()
-    hit = _CACHE.get(key)
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).view(np.uint8))
+    for x in numbers:
+        h.update(np.float64(x).tobytes())
+    return h.digest()
+
+
+def _cached(cache: OrderedDict, key: bytes, make):
+    """``cache[key]``, made by ``make()`` when missing; the cache keeps its last :data:`_CACHE_SIZE`."""
+    hit = cache.get(key)
     if hit is None:
-        hit = edge_adjacency(v, f, weld_tol)
-        _CACHE[key] = hit
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
+        hit = cache[key] = make()
+        while len(cache) > _CACHE_SIZE:
+            cache.popitem(last=False)
     else:
-        _CACHE.move_to_end(key)
+        cache.move_to_end(key)
     return hit
+
+
+def _cached_adjacency(v: np.ndarray, f: np.ndarray, weld_tol: float) -> MeshEdges:
+    return _cached(_CACHE, _content_key((v, f), weld_tol), lambda: edge_adjacency(v, f, weld_tol))
 
 
 # ---------------------------------------------------------------------------
@@ -244,19 +253,13 @@ def intersection_lines(meshes, crease_deg: float = 30.0, weld_tol: float = 1e-6)
     (pa, pb) : (N, 3) float64 arrays
         End points of the crease segments (N may be 0).
     """
+    key = _content_key([a for mesh in meshes for a in mesh], weld_tol, crease_deg)
+    return _cached(_ISECT_CACHE, key, lambda: _intersection_lines(meshes, crease_deg, weld_tol))
+
+
+def _intersection_lines(meshes, crease_deg: float, weld_tol: float):
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
-
-    h = hashlib.blake2b(digest_size=16)
-    for v, f in meshes:
-        h.update(np.ascontiguousarray(v).view(np.uint8))
-        h.update(np.ascontiguousarray(f).view(np.uint8))
-    h.update(np.float64(weld_tol).tobytes())
-    h.update(np.float64(crease_deg).tobytes())
-    key = h.digest()
-    if key in _ISECT_CACHE:
-        _ISECT_CACHE.move_to_end(key)
-        return _ISECT_CACHE[key]
 
     tris, part = [], []
     n_parts = 0
@@ -272,7 +275,7 @@ def intersection_lines(meshes, crease_deg: float = 30.0, weld_tol: float = 1e-6)
         n_parts += k
     empty = (np.zeros((0, 3)), np.zeros((0, 3)))
     if n_parts < 2:
-        return _remember(key, empty)
+        return empty
     T = np.concatenate(tris)                               # (F, 3 vertices, 3)
     P = np.concatenate(part)
     lo, hi = T.min(1), T.max(1)
@@ -301,10 +304,10 @@ def intersection_lines(meshes, crease_deg: float = 30.0, weld_tol: float = 1e-6)
         near[sel[hit]] = True
     idx = np.flatnonzero(near)
     if len(idx) < 2:
-        return _remember(key, empty)
+        return empty
     a, b = _candidate_pairs(idx, lo, hi, P, eps)
     if not len(a):
-        return _remember(key, empty)
+        return empty
     na = np.cross(T[a, 1] - T[a, 0], T[a, 2] - T[a, 0])
     nb = np.cross(T[b, 1] - T[b, 0], T[b, 2] - T[b, 0])
     la, lb = np.linalg.norm(na, axis=1), np.linalg.norm(nb, axis=1)
@@ -323,7 +326,7 @@ def intersection_lines(meshes, crease_deg: float = 30.0, weld_tol: float = 1e-6)
     end = np.where((ta[:, 1] <= tb[:, 1])[:, None], pa1, pb1)
     length = np.minimum(ta[:, 1], tb[:, 1]) - np.maximum(ta[:, 0], tb[:, 0])
     good = va & vb & (length > eps)
-    return _remember(key, (start[good], end[good]))
+    return start[good], end[good]
 
 
 #: Most candidate pairs :func:`_candidate_pairs` holds at once (memory stays bounded on big scenes).
@@ -357,13 +360,6 @@ def _candidate_pairs(idx, lo, hi, part, eps):
         out_b.append(b[keep])
         first = last
     return np.concatenate(out_a), np.concatenate(out_b)
-
-
-def _remember(key, value):
-    _ISECT_CACHE[key] = value
-    while len(_ISECT_CACHE) > _CACHE_SIZE:
-        _ISECT_CACHE.popitem(last=False)
-    return value
 
 
 def _plane_section(tri, n, d, direction, eps):
