@@ -18,6 +18,8 @@ Writes, next to this file:
   ``rocker-arm.xml`` through a ``mesh_attribute`` texture;
 * ``bricks.xml``, ``truss.xml`` and their meshes in ``assemblies/`` — the procedural multi-part
   scenes of ``assemblies.py`` (small parts, thin bars, gaps of 1-3 voxels of a 256³ grid);
+* ``cow-sky.xml``, ``teapot-sky.xml``, ``rocker-arm-sky.xml`` — those three scenes lit by
+  ``sky.exr`` alone (:func:`sky_xml`), held out of tuning like them;
 * ``placed/<scene>_<placement>.xml`` — every scene of :data:`PLACED_SCENES` moved to the
   placements of :data:`PLACEMENTS` (:func:`placed_xml`): its bounding box at half-size 0.5 or
   1.5, or at half-size 1 centred on (0.3, -0.2, 0.25); light positions move with the shapes.
@@ -241,6 +243,35 @@ def placed_xml(scene_xml, half_size: float, centre, bbox) -> str:
     return ET.tostring(root, encoding="unicode") + "\n"
 
 
+# ---------------------------------------------------------------- sky-lit variants ---
+#: The held-out scenes also written lit by ``sky.exr`` alone (``<scene>-sky.xml``), held out too.
+SKY_SCENES = COLOURED_MESHES
+
+
+def sky_xml(scene_xml) -> str:
+    """The text of scene ``scene_xml`` with its emitters (and the comments just above them)
+    replaced by one ``envmap`` emitter of ``sky.exr``: the same object under a sky."""
+    import xml.etree.ElementTree as ET
+
+    scene_xml = Path(scene_xml)
+    tree = ET.parse(scene_xml, parser=ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+    root = tree.getroot()
+    children = list(root)
+    for i, el in enumerate(children):
+        if el.tag == "emitter":
+            root.remove(el)
+            j = i - 1
+            while j >= 0 and children[j].tag is ET.Comment and children[j] in list(root):
+                root.remove(children[j])
+                j -= 1
+    em = ET.SubElement(root, "emitter", type="envmap")
+    ET.SubElement(em, "string", name="filename", value="sky.exr")
+    root.insert(0, ET.Comment(f" Made by scenes/generate.py from {scene_xml.name}: the same object lit by "
+                              f"sky.exr alone (its sun and constant ambient removed). "))
+    ET.indent(tree, space="    ")
+    return ET.tostring(root, encoding="unicode") + "\n"
+
+
 def write_placements(names=PLACED_SCENES) -> list[Path]:
     """Write ``placed/<scene>_<placement>.xml`` for every scene of ``names`` (Mitsuba finds their boxes)."""
     import mitsuba as mi
@@ -279,9 +310,12 @@ def main() -> None:
 
     for name in ASSEMBLIES:
         assemblies.write(name, write_obj)
+    for name in SKY_SCENES:
+        (HERE / f"{name}-sky.xml").write_text(sky_xml(HERE / f"{name}.xml"))
     placed = write_placements()
     print(f"wrote torus.obj, sphere.obj, sky.exr, {', '.join(n + '.ply' for n in COLOURED_MESHES)}, "
-          f"{', '.join(n + '.xml' for n in ASSEMBLIES)} with assemblies/ and {len(placed)} scenes in placed/")
+          f"{', '.join(n + '.xml' for n in ASSEMBLIES)} with assemblies/, "
+          f"{', '.join(n + '-sky.xml' for n in SKY_SCENES)} and {len(placed)} scenes in placed/")
 
 
 if __name__ == "__main__":

@@ -74,7 +74,8 @@ def test_from_dict_checks_every_key_and_value():
            ({"resolutions": [32, "x"]}, r"resolutions\[1\]"), ({"weights": {"beta": 1.0}}, "weights.beta"),
            ({"weights": {"alpha": -1.0}}, "weights.alpha"), ({"iterations": [1]}, "iterations"),
            ({"frozen": ["colour"]}, "frozen"), ({"sigma_init": 0.0}, "sigma_init"),
-           ({"plateau": 1.0}, "plateau"), ({"plateau": -0.1}, "plateau"), ({"plateau_window": 1}, "plateau_window")]
+           ({"plateau": 1.0}, "plateau"), ({"plateau": -0.1}, "plateau"), ({"plateau_window": 1}, "plateau_window"),
+           ({"weights": {"env_gradient": -1.0}}, "weights.env_gradient")]
     for d, key in bad:
         with pytest.raises(ValueError, match=f"^{key}"):
             FitConfig.from_dict(d)

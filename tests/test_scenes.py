@@ -192,3 +192,17 @@ def test_plain_copy_holds_only_transforms_and_rgba_images(tmp_path):
         plain_copy(tmp_path / "nothing", tmp_path / "x")
     assert not (tmp_path / "x").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "lit", "plain"]
+
+
+@pytest.mark.parametrize("name", COLOURED)
+def test_sky_variant_is_the_same_object_lit_by_the_sky_alone(gen, name):
+    from npr_mi.data.lights import scene_lights
+
+    path = SCENES / f"{name}-sky.xml"
+    assert path.read_text() == gen.sky_xml(SCENES / f"{name}.xml")
+    sky, base = load_scene(path, spp=1, res=8), load_scene(SCENES / f"{name}.xml", spp=1, res=8)
+    assert [l["type"] for l in scene_lights(sky)] == ["envmap"]
+    assert "envmap" not in {l["type"] for l in scene_lights(base)}
+    np.testing.assert_array_equal(np.array(sky.bbox().min), np.array(base.bbox().min))
+    np.testing.assert_array_equal(np.array(sky.bbox().max), np.array(base.bbox().max))
+    assert [s.id() for s in sky.shapes()] == [s.id() for s in base.shapes()]

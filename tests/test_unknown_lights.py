@@ -89,6 +89,27 @@ def test_env_directional_is_band_energy_over_constant_band():
         pytest.approx(hi / dc, rel=1e-4)
 
 
+def test_env_directional_of_one_band_leaves_the_other_free():
+    """A sky's gradient is band 1 (a hemisphere's band 2 is zero); a sun's lobe also fills band 2."""
+    rng = np.random.default_rng(4)
+    env = rng.normal(0.0, 0.5, 27)
+    c = env.reshape(9, 3)
+    dc = float(np.sum(c[0] ** 2))
+    for bands, ks in (((1,), slice(1, 4)), ((2,), slice(4, 9))):
+        val, g = _grad(lambda v: losses.env_directional(v, 2, bands=bands), env)
+        assert val == pytest.approx(float(np.sum(c[ks] ** 2)) / dc, rel=1e-4)
+        want = np.zeros((9, 3))
+        want[ks] = 2.0 * c[ks] / dc
+        np.testing.assert_allclose(g, want.ravel(), rtol=1e-4, atol=1e-6)
+    # an environment of bands 0 and 1 only (a sky brighter at the zenith) costs nothing on band 2
+    sky = np.zeros(27)
+    sky[0:3], sky[3:6] = 1.0, 0.7
+    assert _grad(lambda v: losses.env_directional(v, 2, bands=(2,)), sky)[0] == 0.0
+    assert _grad(lambda v: losses.env_directional(v, 2, bands=(1,)), sky)[0] == pytest.approx(0.49)
+    with pytest.raises(ValueError, match="bands"):
+        losses.env_directional(mi.Float(env.astype(np.float32)), 2, bands=(3,))
+
+
 def _chroma_np(t):
     t = t / np.max(np.abs(t))
     return float(np.sum((t - t.mean()) ** 2) / (t.mean() ** 2 + losses.LIGHT_EPS))

@@ -63,9 +63,18 @@ class LossWeights:
     """Unknown lights: mean squared negative part of the SH environment's radiance over a sphere
     of directions (:func:`~npr_mi.fit.losses.env_negativity`): the environment emits, never absorbs."""
     env_directional: float = 0.02
-    """Unknown lights: energy of the SH environment's non-constant bands relative to its constant
-    band (:func:`~npr_mi.fit.losses.env_directional`), so that directional light goes to the sun,
-    whose shadows are modelled, instead of into an unshadowed environment."""
+    """Unknown lights: energy of the SH environment's band 2 relative to its constant band
+    (:func:`~npr_mi.fit.losses.env_directional`), so that a concentrated light goes to the sun,
+    whose shadows are modelled, instead of into an unshadowed environment.  A sun's lobe fills
+    bands 1 and 2; a sky that is brighter at the zenith than at the ground is band 1 (a
+    hemisphere's band 2 is zero), which this term leaves to :attr:`env_gradient`."""
+    env_gradient: float = 0.0
+    """Unknown lights: energy of the SH environment's band 1 (a gradient across the sphere)
+    relative to its constant band (:func:`~npr_mi.fit.losses.env_directional` with
+    ``bands=(1,)``).  0 in the fitting presets: held at 0.02 like band 2 it sent a sky's gradient
+    into the sun (bunny: sun 15.5° off and 3.4× too bright, albedo 16.4 dB; free: 7.5°, 22.2 dB), at a
+    cost of 0.1–0.7 dB on the scenes lit by a sun and a constant ambient.  0.02 in the frozen
+    baselines (every band alike, as before)."""
     albedo_shading: float = 10.0
     """Unknown lights: squared slope of the albedo's relative luminance regressed on the relative
     diffuse light over the surface voxels (:func:`~npr_mi.fit.losses.albedo_shading_slope`).  An
@@ -450,6 +459,7 @@ PRESET_TABLE = {
     "weights.normal_prior": (1.0,           1.0,               1.0, 1.0, 1.0),
     "weights.env_negativity": (1.0,         1.0,               1.0, 1.0, 1.0),
     "weights.env_directional": (0.02,       0.02,              0.02, 0.02, 0.02),
+    "weights.env_gradient": (0.0,           0.0,               0.0, 0.02, 0.02),
     "weights.light_white":  (0.2,           0.2,               0.2, 0.2, 0.2),
     "weights.albedo_shading": (10.0,        10.0,              10.0, 0.0, 0.0),
 }

@@ -534,8 +534,10 @@ def _step_on_device(st: Stage, o, d, target, alpha, jitter, tv: bool) -> tuple:
     if "env" in opt:  # unknown lights: the environment emits, directional light goes to the sun, grey
         if w.env_negativity > 0:
             reg.append(w.env_negativity * losses.env_negativity(opt["env"], model.sh_degree))
-        if w.env_directional > 0 and model.fit_sun and model.sh_degree > 0:
-            reg.append(w.env_directional * losses.env_directional(opt["env"], model.sh_degree))
+        if model.fit_sun:  # a sun's lobe fills bands 1 and 2, a sky's gradient band 1
+            for wb, band in ((w.env_gradient, 1), (w.env_directional, 2)):
+                if wb > 0 and model.sh_degree >= band:
+                    reg.append(wb * losses.env_directional(opt["env"], model.sh_degree, bands=(band,)))
         if w.light_white > 0:
             sun_E = opt["sun_E"] if "sun_E" in opt else st.fixed.get("sun_E")
             reg.append(w.light_white * losses.light_white_balance(opt["env"], sun_E))

@@ -23,11 +23,12 @@ basis function; ``sun_E``: the sun's RGB irradiance):
 
 * :func:`env_negativity` — ``mean_ω Σ_c min(L_c(ω), 0)²`` over a fixed Fibonacci
   sphere of directions: the SH radiance must not go negative anywhere;
-* :func:`env_directional` — ``Σ_{k≥1} |c_k|² / sg(|c_0|² + ε)`` (coefficients divided
-  by their largest magnitude first, so that no square overflows): the energy of the
+* :func:`env_directional` — ``Σ_{k in bands} |c_k|² / sg(|c_0|² + ε)`` (coefficients divided
+  by their largest magnitude first, so that no square overflows): the energy of some of the
   environment's non-constant bands relative to its (gradient-stopped) constant
-  band, so that directional light is explained by the sun, whose shadows the
-  model casts, rather than by an unshadowed environment;
+  band.  On band 2 (``weights.env_directional``) it has concentrated light explained by the
+  sun, whose shadows the model casts, rather than by an unshadowed environment; on band 1
+  (``weights.env_gradient``, 0 in the fitting presets) it would also flatten a sky's gradient;
 * :func:`light_white_balance` — ``Σ_c (t_c − t̄)² / (t̄² + ε)`` (``t`` divided by its
   largest magnitude first, ``t̄`` the channel mean) for the environment's constant band
   ``t = c_0`` plus the same for the sun's irradiance ``t = E_sun``: grey lights, so that
@@ -58,7 +59,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..field.normals import blurred_occupancy
-from ..field.sh import sh_basis, sh_count
+from ..field.sh import band_of, sh_basis, sh_count
 from ..jit import constant, upload
 
 #: Opacity clip of :func:`opacity_entropy` (keeps ``log`` and its derivative finite).
@@ -118,17 +119,20 @@ def env_negativity(env: mi.Float, degree: int, n_dirs: int = ENV_DIRECTIONS) -> 
     return total
 
 
-def env_directional(env: mi.Float, degree: int) -> mi.Float:
-    """Energy of the SH bands above 0 over the (gradient-stopped) energy of band 0 (one value)."""
+def env_directional(env: mi.Float, degree: int, bands: tuple = (1, 2)) -> mi.Float:
+    """Energy of the SH ``bands`` (of 1 and 2) over the (gradient-stopped) energy of band 0 (one value)."""
     K = _check_env(env, degree)
+    if not bands or any(b not in (1, 2) for b in bands):
+        raise ValueError(f"bands: expected some of 1 and 2, got {bands}")
     u = env * _inv_scale(env)  # the ratio is scale-free: O(1) values, no overflow of the squares
     dc = mi.Float(0.0)
     for c in range(3):
         dc = dc + dr.square(_env_coeff(u, 0, c))
     hi = mi.Float(0.0)
     for k in range(1, K):
-        for c in range(3):
-            hi = hi + dr.square(_env_coeff(u, k, c))
+        if band_of(k) in bands:
+            for c in range(3):
+                hi = hi + dr.square(_env_coeff(u, k, c))
     return hi / (dr.detach(dc) + LIGHT_EPS)
 
 
