@@ -1,5 +1,6 @@
 """Fits with the lights hidden: the light regularisers, the stage-0 light estimate, the fitted
 lights saved in the field, and `eval` / `render` with ``--light fitted``."""
+import dataclasses
 import json
 import math
 
@@ -288,3 +289,22 @@ def test_light_fitted_without_fitted_lights_is_one_line_error(hidden, tmp_path, 
     # a known-light field carries the lights it was fitted with: eval --light fitted shades with them
     rep = evaluate(known, ds, max_views=1, lights="fitted")
     assert rep["lights"] == "fitted" and rep["psnr"] == pytest.approx(evaluate(known, ds, max_views=1)["psnr"])
+
+
+def _band_energy(path) -> tuple:
+    c = np.asarray(load_field(path).meta["env"]).reshape(9, 3)
+    e = (c ** 2).sum(1)
+    return e[1:4].sum() / e[0], e[4:].sum() / e[0]
+
+
+def test_env_gradient_weight_reaches_the_fit(hidden, tmp_path):
+    """The fitting presets leave band 1 free (the fit uses it); a large ``env_gradient`` holds it."""
+    ds, out, _ = hidden
+    cfg = preset("fast", resolutions=(16, 32), iterations=(25, 25), batch_rays=2048)
+    held = tmp_path / "held.npz"
+    fit(ds, held, config=cfg.replace(weights=dataclasses.replace(cfg.weights, env_gradient=100.0)),
+        hide_lights=True)
+    free_b1, _ = _band_energy(out)
+    held_b1, held_b2 = _band_energy(held)
+    assert preset("fast").weights.env_gradient == 0.0 and free_b1 > 1e-3
+    assert held_b1 < 0.05 * free_b1 and np.isfinite(held_b2)
