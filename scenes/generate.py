@@ -176,6 +176,23 @@ def _vec(x) -> str:
     return ", ".join(f"{float(v):.6g}" for v in x)
 
 
+def _read_scene(scene_xml):
+    """The element tree of a scene file, its comments kept."""
+    import xml.etree.ElementTree as ET
+
+    return ET.parse(scene_xml, parser=ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+
+
+def _scene_text(tree, note: str) -> str:
+    """The text of a scene tree, with the comment ``note`` first and four-space indents."""
+    import xml.etree.ElementTree as ET
+
+    root = tree.getroot()
+    root.insert(0, ET.Comment(f" {note} "))
+    ET.indent(tree, space="    ")
+    return ET.tostring(root, encoding="unicode") + "\n"
+
+
 def placed_xml(scene_xml, half_size: float, centre, bbox) -> str:
     """The text of scene ``scene_xml`` moved so that its bounding box has ``half_size`` and ``centre``.
 
@@ -204,7 +221,7 @@ def placed_xml(scene_xml, half_size: float, centre, bbox) -> str:
     k = float(half_size) / (np.max(hi - lo) / 2)
     c = np.asarray(centre, np.float64)
     move = lambda p: c + k * (np.asarray(p, np.float64) - m)  # noqa: E731
-    tree = ET.parse(scene_xml, parser=ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+    tree = _read_scene(scene_xml)
     root = tree.getroot()
     out_dir = scene_xml.parent / "placed"
     for el in root.iter("string"):
@@ -237,10 +254,8 @@ def placed_xml(scene_xml, half_size: float, centre, bbox) -> str:
     for look in root.iter("lookat"):
         for a in ("origin", "target"):
             look.set(a, _vec(move([float(v) for v in look.get(a).split(",")])))
-    root.insert(0, ET.Comment(f" Made by scenes/generate.py from ../{scene_xml.name}: its bounding box moved to "
-                              f"half-size {half_size:g}, centre ({_vec(c)}). "))
-    ET.indent(tree, space="    ")
-    return ET.tostring(root, encoding="unicode") + "\n"
+    return _scene_text(tree, f"Made by scenes/generate.py from ../{scene_xml.name}: its bounding box moved to "
+                             f"half-size {half_size:g}, centre ({_vec(c)}).")
 
 
 # ---------------------------------------------------------------- sky-lit variants ---
@@ -254,22 +269,21 @@ def sky_xml(scene_xml) -> str:
     import xml.etree.ElementTree as ET
 
     scene_xml = Path(scene_xml)
-    tree = ET.parse(scene_xml, parser=ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+    tree = _read_scene(scene_xml)
     root = tree.getroot()
-    children = list(root)
-    for i, el in enumerate(children):
-        if el.tag == "emitter":
-            root.remove(el)
-            j = i - 1
-            while j >= 0 and children[j].tag is ET.Comment and children[j] in list(root):
-                root.remove(children[j])
-                j -= 1
+    kept, comments = [], []  # comments wait for the element they introduce
+    for el in root:
+        if el.tag is ET.Comment:
+            comments.append(el)
+            continue
+        if el.tag != "emitter":
+            kept += comments + [el]
+        comments = []
+    root[:] = kept + comments
     em = ET.SubElement(root, "emitter", type="envmap")
     ET.SubElement(em, "string", name="filename", value="sky.exr")
-    root.insert(0, ET.Comment(f" Made by scenes/generate.py from {scene_xml.name}: the same object lit by "
-                              f"sky.exr alone (its sun and constant ambient removed). "))
-    ET.indent(tree, space="    ")
-    return ET.tostring(root, encoding="unicode") + "\n"
+    return _scene_text(tree, f"Made by scenes/generate.py from {scene_xml.name}: the same object lit by "
+                             f"sky.exr alone (its sun and constant ambient removed).")
 
 
 def write_placements(names=PLACED_SCENES) -> list[Path]:
