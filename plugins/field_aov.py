@@ -11,8 +11,9 @@ then the AOV channels ``albedo.R/G/B``, ``depth.T``, ``normal.X/Y/Z``,
 Per sample it runs :func:`npr_mi.field.march.march` (the same kernel as
 :func:`npr_mi.field.march.render_aovs`) and :func:`npr_mi.field.march.resolve`;
 conventions — depth = expected termination distance from the ray origin
-normalised by opacity, normals composited then normalised and facing the
-camera, background = 0 — are documented in :mod:`npr_mi.field.march`.  With
+normalised by opacity, normals read where the ray's opacity reaches
+``normal_opacity`` (the surface's entry) and facing the camera, background = 0 —
+are documented in :mod:`npr_mi.field.march`.  With
 several samples per pixel the film averages the per-sample AOVs (average
 normals are then no longer exactly unit length).  Mitsuba starts camera rays
 on the near-clip plane, so depths are short by ``near_clip`` (1e-3 for
@@ -55,6 +56,12 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
          B-spline σ gradient), ``gradient`` (exact trilinear σ gradient, faster),
          ``cubic`` or ``grid``. (Default: ``auto``)
 
+     * - normal_opacity
+       - |float|
+       - Opacity along the ray at which its normal is read from the field's normal
+         grid, in (0, 1); 0: the opacity-weighted mean of the samples' normals instead
+         (σ-gradient normals always take the mean). (Default: 0.15)
+
      * - skip_empty
        - |bool|
        - Skip unoccupied cells of the field's occupancy grid. (Default: true)
@@ -68,7 +75,7 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
     def __init__(self, props=mi.Properties()):
         super().__init__(props)
         from npr_mi.field.normals import NORMAL_MODES
-        from npr_mi.field.march import AOVS, parse_aovs
+        from npr_mi.field.march import AOVS, NORMAL_OPACITY, parse_aovs
 
         self.aovs = parse_aovs(props.get("aovs", ",".join(AOVS)))
         step = props.get("step", None)
@@ -79,6 +86,10 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
         if self.normals not in NORMAL_MODES:
             raise ValueError(f"field_aov: normals must be one of {', '.join(NORMAL_MODES)}, "
                              f"got {self.normals!r}")
+        q = float(props.get("normal_opacity", NORMAL_OPACITY))
+        if not (0.0 <= q < 1.0):
+            raise ValueError(f"field_aov: normal_opacity must lie in [0, 1) (0: the weighted mean), got {q}")
+        self.normal_opacity = q if q > 0.0 else None
         self.skip_empty = bool(props.get("skip_empty", True))
         self.jitter = bool(props.get("jitter", False))
         self.field = None
@@ -113,7 +124,8 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
         offset = sampler.next_1d(active) if self.jitter else 0.5
         d = mi.Vector3f(ray.d)
         raw = march(self.field, mi.Point3f(ray.o), d, self.aovs, step=self.step, tmax=ray.maxt,
-                    offset=offset, skip_empty=self.skip_empty, normals=self.normals, active=active)
+                    offset=offset, skip_empty=self.skip_empty, normals=self.normals, active=active,
+                    normal_opacity=self.normal_opacity)
         vals = resolve(raw, d, self.aovs)
         rgb = raw["albedo"] if "albedo" in raw else mi.Color3f(0.0)
         out = []
@@ -128,7 +140,8 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
 
     def to_string(self):
         return (f"FieldAOVIntegrator[field={self.field_path!r}, aovs={','.join(self.aovs)}, "
-                f"step={self.step}, normals={self.normals}, skip_empty={self.skip_empty}]")
+                f"step={self.step}, normals={self.normals}, normal_opacity={self.normal_opacity}, "
+                f"skip_empty={self.skip_empty}]")
 
 
 mi.register_integrator("field_aov", lambda props: FieldAOVIntegrator(props))

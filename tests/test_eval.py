@@ -52,9 +52,13 @@ def test_evaluate_reports_accurate_geometry(tiny):
     # 26.45 dB, albedo 23.28 / 23.46 dB; 2-thread runs differ in the third digit; drawing the rays
     # among those that can meet density costs this 60-step fit 0.6 dB of test PSNR, and gains the
     # full fits 0.1-0.7 dB).  The sphere's box has side 1.70, so its density settings are those of
-    # the reference box times 1.25 (npr_mi.field.units).
+    # the reference box times 1.25 (npr_mi.field.units).  Normals: 21.1 / 19.9° since the AOV
+    # reads the normal grid where rays enter the surface (15.4° for seed 0 as the weighted mean
+    # over the shell): this 60-step 32³ fit's grid, blurred by 0.375 voxels, is noisy there,
+    # where the fast and default fits of the shipped scenes gain up to 1.8° (bricks loses 0.2°;
+    # benchmarks/normal_opacity.py).
     assert rep["mask_iou"] > 0.96
-    assert rep["normal_mae_deg"] < 16.5
+    assert rep["normal_mae_deg"] < 22.5
     assert rep["depth_rel_err"] < 0.03
     assert rep["psnr"] > 26.2 and rep["albedo_psnr"] > 22.9
     assert rep["fit_seconds"] > 0 and rep["render_ms_per_frame"] > 0

@@ -6,15 +6,16 @@ skipping and symbolic branches, and the camera rays it is checked against are re
 API summary
 -----------
 ``render_aovs(field, camera, aovs=AOVS, step=None, spp=1, seed=0, skip_empty=True,
-normals="auto", jitter=None) -> dict[str, np.ndarray]``
+normals="auto", jitter=None, normal_opacity=0.1) -> dict[str, np.ndarray]``
     Render the requested AOVs of ``field`` seen by ``camera``
     (:class:`npr_mi.data.cameras.Camera`).  Returns float32 arrays:
     ``albedo`` (H, W, 3), ``normal`` (H, W, 3), ``depth`` (H, W),
     ``roughness`` (H, W), ``opacity`` (H, W) — only the keys asked for.
 ``march(field, o, d, aovs, step=None, tmax=None, offset=0.5, skip_empty=True,
-normals="auto", active=True, max_iterations=None) -> dict[str, Dr.Jit array]``
+normals="auto", active=True, max_iterations=None, normal_opacity=0.1) -> dict[str, Dr.Jit array]``
     The kernel on Dr.Jit rays: raw, *unnormalised* sums ``weight`` (= opacity)
-    and ``depth``/``normal``/``albedo``/``roughness`` (Σ wᵢ·xᵢ).
+    and ``depth``/``albedo``/``roughness`` (Σ wᵢ·xᵢ), ``normal`` (the normal where the
+    opacity reaches ``normal_opacity``, times the opacity).
 ``resolve(raw, d, aovs) -> dict[str, Dr.Jit array]``
     Raw sums → AOV values with the conventions below (used per sample by the
     ``field_aov`` plugin and per pixel by :func:`render_aovs`).
@@ -65,13 +66,32 @@ depth
     gives silhouette pixels their surface's depth instead of a blend with the
     background.
 normal
-    World space, unit length, facing the camera (``n·d <= 0``):
-    ``normalize(Σ wₖ nₖ)`` with ``nₖ = −∇σ/|∇σ|``: by default (``normals="auto"``)
-    the gradient of the cubic B-spline of σ, or the normal grid when the field
-    has one; ``"gradient"`` takes the exact trilinear gradient (faster, coarser;
-    see :mod:`npr_mi.field.normals`).  Samples with ∇σ = 0 add nothing, and
-    where the sum vanishes (constant-density fog) the normal is ``−d``, the
-    direction to the camera.  A background pixel's normal is (0, 0, 0).
+    World space, unit length, facing the camera (``n·d <= 0``).  By default
+    (``normals="auto"``) the normal grid when the field has one (every fit), else the
+    gradient of the cubic B-spline of σ, ``n = −∇σ/|∇σ|``; ``"gradient"`` takes the exact
+    trilinear gradient (faster, coarser; see :mod:`npr_mi.field.normals`).  From the
+    normal grid, a ray's normal is the grid's where the ray enters the surface: at the
+    point ``t_q`` where its opacity first reaches ``q`` (``normal_opacity``, default
+    :data:`NORMAL_OPACITY` = 0.15; exact within the homogeneous segment,
+    ``t_q = t + ln(T/(1 − q))/σ``).  Rays whose opacity stays below ``q``, every ray with
+    ``normal_opacity=None`` and σ-gradient normals take ``normalize(Σ wₖ nₖ)``, the
+    opacity-weighted mean of the samples' normals.  Samples with ∇σ = 0 add nothing, and
+    where the sum vanishes (constant-density fog) the normal is ``−d``, the direction to
+    the camera.  A background pixel's normal is (0, 0, 0).
+
+    Why the entry point and not the weighted mean: a fitted field's surface is a shell
+    a few voxels thick, and its normal grid (the gradient of its blurred occupancy) is right
+    where rays enter it and drifts inside it.  The mean over a ray's samples mixes the inside
+    in, most at grazing rays, whose path through the shell is long: near the outline the
+    mean normals lean away from the camera (spot's outermost pixel ring: facing
+    ``n·(−d)`` 0.11 against the mesh's 0.23).  On the default fits of the tuning scenes
+    spot / fandisk / primitives / bricks the mean is 5.03° / 10.03° / 5.46° / 24.37° off
+    the mesh normals and the normal at ``q = 0.15`` 3.20° / 9.16° / 3.72° / 24.53°
+    (``benchmarks/normal_opacity.py``, which also holds the scenes not tuned on).  The
+    gradient of σ itself is another matter: it is noisy where σ is low, in the shell's
+    outer voxels, and its mean over the shell is the better estimate (on spot's fit, cubic
+    normals 9.71° as the mean, 9.90° at ``q = 0.15``; on a voxelised sphere 2.90° against
+    4.67°), so σ-gradient normals keep the mean.
 albedo, roughness
     ``Σ wₖ xₖ / Σ wₖ`` (unpremultiplied).
 background
@@ -98,6 +118,9 @@ AOV_CHANNELS = {"albedo": ("R", "G", "B"), "depth": ("T",), "normal": ("X", "Y",
 
 #: Pixels with opacity at or below this are background.
 BG_OPACITY = 1e-6
+
+#: Opacity along a ray at which its normal is read (the surface's entry, see the conventions).
+NORMAL_OPACITY = 0.15
 
 #: Largest number of segments a ray may be cut into (guards absurd steps).
 MAX_SEGMENTS = 1 << 20
@@ -191,9 +214,23 @@ def _grad_enabled(field, names) -> bool:
     return False
 
 
+def check_normal_opacity(q) -> float | None:
+    """Validated ``normal_opacity``: ``None`` (the weighted mean) or a level in (0, 1)."""
+    if q is None:
+        return None
+    try:
+        q = float(q)
+    except (TypeError, ValueError):
+        raise ValueError(f"normal_opacity: expected a number in (0, 1) or None, got {q!r}") from None
+    if not (0.0 < q < 1.0):
+        raise ValueError(f"normal_opacity: must lie in (0, 1) (or be None: the weighted mean), got {q}")
+    return q
+
+
 def march(field, o: mi.Point3f, d: mi.Vector3f, aovs=AOVS, step=None, tmax=None, offset=0.5,
           skip_empty: bool = True, normals: str = "auto", active=True,
-          max_iterations: int | None = None, count: bool = False) -> dict:
+          max_iterations: int | None = None, count: bool = False,
+          normal_opacity: float | None = NORMAL_OPACITY) -> dict:
     """March rays through ``field`` and return the raw compositing sums of the requested AOVs.
 
     Parameters
@@ -223,19 +260,27 @@ def march(field, o: mi.Point3f, d: mi.Vector3f, aovs=AOVS, step=None, tmax=None,
     count : bool
         Also return ``iterations`` (loop iterations per ray) and ``samples``
         (σ reads per ray): the work done, independent of machine load.
+    normal_opacity : float or None
+        Opacity ``q`` in (0, 1) at which a ray's normal is read from the normal grid (see
+        the module's conventions); ``None``: the opacity-weighted mean of its samples'
+        normals (as σ-gradient normals always are).
 
     Returns
     -------
     dict
         ``weight`` (Σ wₖ, the opacity) always, plus for each requested AOV
-        its sum Σ wₖ·xₖ: ``depth`` (mi.Float), ``normal`` (mi.Vector3f),
+        its sum Σ wₖ·xₖ: ``depth`` (mi.Float), ``normal`` (mi.Vector3f; for a ray
+        that reaches ``normal_opacity``, its normal there times its opacity),
         ``albedo`` (mi.Color3f), ``roughness`` (mi.Float).
     """
     names = parse_aovs(aovs)
     step = check_step(field, step)
+    q_n = check_normal_opacity(normal_opacity)
     want_d, want_n = "depth" in names, "normal" in names
     want_a, want_r = "albedo" in names, "roughness" in names
     mode = resolve_mode(field, normals) if want_n else None
+    if mode != "grid":  # σ-gradient normals: the mean over the shell smooths a voxelised σ's gradient
+        q_n = None
     if normals not in NORMAL_MODES:
         raise ValueError(f"normals: expected one of {', '.join(NORMAL_MODES)}, got {normals!r}")
 
@@ -271,6 +316,10 @@ def march(field, o: mi.Point3f, d: mi.Vector3f, aovs=AOVS, step=None, tmax=None,
         acc["d"] = mi.Float(0.0)
     if want_n:
         acc["n"] = mi.Vector3f(0.0)
+        if q_n is not None:
+            acc["n_q"] = mi.Vector3f(0.0)  # the normal where the opacity reaches q_n
+            acc["hit_q"] = mi.Bool(False)
+            acc["ok_q"] = mi.Bool(False)
     if want_a:
         acc["a"] = mi.Color3f(0.0)
     if want_r:
@@ -327,10 +376,25 @@ def march(field, o: mi.Point3f, d: mi.Vector3f, aovs=AOVS, step=None, tmax=None,
             acc["d"] = dr.fma(w, t_term, acc["d"])
         weighted = live & (w > 0.0)
         if want_n:
+            before = weighted
+            if q_n is not None:
+                # samples past the crossing add nothing: their normals are those of the shell's inside
+                before = weighted & ~acc["hit_q"]
             if mode != "gradient":
-                n_k = _branch(weighted, lambda p, m: eval_normal_valid(field, p, None, m, mode)[0],
+                n_k = _branch(before, lambda p, m: eval_normal_valid(field, p, None, m, mode)[0],
                               lambda p, m: mi.Vector3f(0.0), p)
-            acc["n"] = dr.fma(w, n_k, acc["n"])
+            acc["n"] = dr.fma(dr.select(before, w, 0.0), n_k, acc["n"])
+            if q_n is not None:
+                # the opacity reaches q_n inside this segment: T·e^(−σs) = 1 − q_n at s ≤ δ
+                cross = before & (T * tr <= 1.0 - q_n)
+                s_q = dr.log(dr.fmax(T, 1e-30) * (1.0 / (1.0 - q_n))) / dr.fmax(sigma, 1e-30)
+                t_seg = dr.fma(delta, k, t0)
+                p_q = dr.fma(d, t_seg + dr.clip(s_q, 0.0, delta), o)
+                n_q, ok_q = _branch(cross, lambda p, m: eval_normal_valid(field, p, None, m, mode),
+                                    lambda p, m: (mi.Vector3f(0.0), mi.Bool(False)), p_q)
+                acc["n_q"] = dr.select(cross, n_q, acc["n_q"])
+                acc["ok_q"] = dr.select(cross, ok_q, acc["ok_q"])  # undefined there: the mean before it
+                acc["hit_q"] = acc["hit_q"] | cross
         if want_a:
             a_k = _branch(weighted, lambda p, m: field.eval_albedo(p, m), lambda p, m: mi.Color3f(0.0), p)
             acc["a"] = dr.fma(w, a_k, acc["a"])
@@ -350,6 +414,8 @@ def march(field, o: mi.Point3f, d: mi.Vector3f, aovs=AOVS, step=None, tmax=None,
     _, T, acc = dr.while_loop(state=(mi.Float(0.0), mi.Float(1.0), acc), labels=("k", "T", "acc"),
                               cond=cond, body=body, label="field_march", **kw)
     raw = {"weight": acc["w"]}
+    if "hit_q" in acc:
+        acc["n"] = dr.select(acc["hit_q"] & acc["ok_q"], acc["n_q"] * acc["w"], acc["n"])
     for key, name in (("d", "depth"), ("n", "normal"), ("a", "albedo"), ("r", "roughness"),
                       ("iterations", "iterations"), ("samples", "samples")):
         if key in acc:
@@ -439,7 +505,8 @@ def camera_rays(camera, spp: int = 1, seed: int = 0, jitter: bool = False):
 
 
 def render_aovs(field, camera, aovs=AOVS, step=None, spp: int = 1, seed: int = 0,
-                skip_empty: bool = True, normals: str = "auto", jitter: bool | None = None) -> dict:
+                skip_empty: bool = True, normals: str = "auto", jitter: bool | None = None,
+                normal_opacity: float | None = NORMAL_OPACITY) -> dict:
     """Render AOVs of a field from a camera.
 
     Parameters
@@ -466,6 +533,10 @@ def render_aovs(field, camera, aovs=AOVS, step=None, spp: int = 1, seed: int = 0
         Normal source (see :mod:`npr_mi.field.normals`).
     jitter : bool, optional
         Random along-ray offsets; default ``spp > 1``.
+    normal_opacity : float or None
+        Opacity in (0, 1) along the ray at which the normal grid's normal is read (the
+        surface's entry, see the module's conventions); ``None``: the opacity-weighted mean
+        of the normals (as σ-gradient normals always are).
 
     Returns
     -------
@@ -485,7 +556,9 @@ def render_aovs(field, camera, aovs=AOVS, step=None, spp: int = 1, seed: int = 0
     check_step(field, step)
     jitter = (spp > 1) if jitter is None else bool(jitter)
     o, d, offset = camera_rays(camera, spp, seed, jitter)
-    raw = march(field, o, d, names, step=step, offset=offset, skip_empty=skip_empty, normals=normals)
+    check_normal_opacity(normal_opacity)
+    raw = march(field, o, d, names, step=step, offset=offset, skip_empty=skip_empty, normals=normals,
+                normal_opacity=normal_opacity)
     if spp > 1:
         inv = 1.0 / spp
         raw = {k: dr.block_sum(v, spp) * inv for k, v in raw.items()}
