@@ -202,16 +202,26 @@ class FieldFitIntegrator(RBIntegrator):
         Lrest = mi.Color3f(0.0 if primal else L_total)
         Arest = mi.Float(0.0 if primal else A_total)
         use_normal = (not primal) and δN is not None
+        # past the ray's entry into the surface (opacity q_in), the normal read there shades it
+        q_in = float(model.normal_opacity) if model.use_normal_grid else 0.0
+        entry = q_in > 0.0
+        n_in = mi.Vector3f(0.0)
+        entered = mi.Bool(False)
         while dr.hint(active, label="field_fit"):
             p = dr.fma(d, sample_distance(t0, k, off, delta), o)
             if dr.hint(primal, mode="scalar"):
-                sigma, c, _ = model.sample(p, wo, active)
+                if dr.hint(entry, mode="scalar"):
+                    sigma, c, nrm = model.sample(p, wo, active, normal=n_in, given=entered)
+                else:
+                    sigma, c, nrm = model.sample(p, wo, active)
                 w, tr = absorb(T, sigma, delta)
                 L += w * c
-                A += w
             else:
                 with dr.resume_grad():
-                    sigma, c, nrm = model.sample(p, wo, active)
+                    if dr.hint(entry, mode="scalar"):
+                        sigma, c, nrm = model.sample(p, wo, active, normal=n_in, given=entered)
+                    else:
+                        sigma, c, nrm = model.sample(p, wo, active)
                     w_ad, tr = absorb(T, sigma, delta)
                     w = dr.detach(w_ad)
                     Lc = w * dr.detach(c)
@@ -226,8 +236,13 @@ class FieldFitIntegrator(RBIntegrator):
                 Lrest = Lrest_after
                 Arest = Arest_after
                 L += Lc
-                A += w
                 tr = dr.detach(tr)
+                nrm = dr.detach(nrm)
+            if dr.hint(entry, mode="scalar"):
+                cross = active & ~entered & (A + w >= q_in)  # the same sample in both passes
+                n_in = dr.select(cross, nrm, n_in)
+                entered |= cross
+            A += w
             T *= tr
             k += 1.0
             active &= (k < k_hi) & (T > eps)

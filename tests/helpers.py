@@ -75,3 +75,29 @@ def chamfer_to_sphere(mesh, centre, radius, n=4000, seed=0):
     s = centre + radius * s / np.linalg.norm(s, axis=1, keepdims=True)
     to_mesh = cKDTree(pts).query(s)[0].mean()
     return 0.5 * (to_sphere + to_mesh)
+
+
+def soft_slab(scale=1.0):
+    """A slab below z = 0.25 whose σ ramps up over 4 voxels and whose normal grid turns from +z
+    (at the entry) to 70° off it (deep inside): the shell of a fitted surface, exaggerated."""
+    from npr_mi.field.grid import Field
+
+    n = 16
+    z = -1.0 + (np.arange(n) + 0.5) * 2.0 / n  # voxel centres along z (the grid's first axis)
+    sig = np.clip((0.25 - z) / 0.5, 0.0, 1.0) * 15.0 * scale
+    theta = np.radians(70.0) * np.clip((0.25 - z) / 1.0, 0.0, 1.0)
+    sigma = np.broadcast_to(sig[:, None, None], (n, n, n)).astype(np.float32).copy()
+    nrm = np.stack([np.sin(theta), np.zeros(n), np.cos(theta)], -1)
+    normal = np.broadcast_to(nrm[:, None, None, :], (n, n, n, 3)).astype(np.float32).copy()
+    return Field((-1, -1, -1), (1, 1, 1), sigma, normal=normal), z, sig, nrm
+
+
+def normal_where_opacity_reaches(q, z, sig, nrm):
+    """The slab's normal on the ray x = y = 0 (downwards) where its opacity reaches ``q``:
+    σ and the normal grid interpolated linearly between voxel centres, σ integrated finely."""
+    zs = np.linspace(0.99, -0.99, 200001)
+    s = np.interp(zs, z, sig)
+    tau = np.concatenate([[0.0], np.cumsum(0.5 * (s[1:] + s[:-1]) * np.abs(np.diff(zs)))])
+    zq = zs[np.argmax(1.0 - np.exp(-tau) >= q)]
+    v = np.array([np.interp(zq, z, nrm[:, k]) for k in range(3)])
+    return v / np.linalg.norm(v)

@@ -114,3 +114,47 @@ def test_ray_box_helpers_agree():
         assert on_face.max() < 1e-9
     mid = o[hit] + 0.5 * (t0 + t1)[hit, None] * d[hit]
     assert np.all((mid > lo) & (mid < hi))
+
+
+def test_samples_past_the_entry_are_shaded_with_the_entry_normal():
+    """With the normal grid and ``normal_opacity``: every sample past the ray's entry into the surface
+    takes the normal read there, so a shell whose grid turns inside it shades as its entry faces."""
+    from helpers import normal_where_opacity_reaches, soft_slab
+
+    field, z, sig, nrm = soft_slab()
+    field.albedo = np.full(field.sigma.shape + (3,), 0.5, np.float32)
+    l = np.array([np.sin(np.radians(60.0)), 0.0, np.cos(np.radians(60.0))])  # toward the light
+    E = 3.0
+    cam = Camera(look_at(np.array([0.0, 0.0, 4.0]), np.zeros(3)), 5, 5, np.radians(2.0))
+
+    def centre(q):
+        model = ShadingModel(field, [{"type": "directional", "direction": (-l).tolist(), "irradiance": [E] * 3}],
+                             background=BG)  # no shadow grid: the light reaches every sample
+        model.use_normal_grid, model.normal_opacity = True, q
+        rgb, alpha = render_rgb(model, cam)
+        return rgb[2, 2], alpha[2, 2]
+
+    n_q = normal_where_opacity_reaches(0.15, z, sig, nrm)
+    rgb, alpha = centre(0.15)
+    assert alpha > 0.99
+    want = 0.5 * E * max(n_q @ l, 0.0) / np.pi * alpha + (1 - alpha) * np.array(BG)
+    # (the normal is the crossing sample's, up to one step past the exact crossing, and the samples
+    # before it keep their own: 4 % here, where the grid turns 70° over half the box)
+    np.testing.assert_allclose(rgb, want, rtol=0.05)
+    mean, _ = centre(0.0)  # each sample its own normal: the inside turns toward the light
+    assert np.all(mean > 1.2 * want)
+
+
+def test_a_fitted_field_renders_with_the_normal_opacity_of_its_fit():
+    """``ShadingModel.from_field`` shades as the fit did: its ``normal_opacity`` (0 for fields saved
+    before the setting, whose fits shaded every sample with its own normal)."""
+    from helpers import soft_slab
+
+    field, *_ = soft_slab()
+    field.albedo = np.full(field.sigma.shape + (3,), 0.5, np.float32)
+    lights = [{"type": "constant", "radiance": [1.0] * 3}]
+    field.meta = {"shaded_with_normal_grid": True, "lights": lights, "fit_config": {"normal_opacity": 0.15}}
+    model = ShadingModel.from_field(field)
+    assert model.use_normal_grid and model.normal_opacity == 0.15
+    field.meta = {"shaded_with_normal_grid": True, "lights": lights, "fit_config": {}}
+    assert ShadingModel.from_field(field).normal_opacity == 0.0

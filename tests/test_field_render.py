@@ -11,6 +11,8 @@ from npr_mi.field.march import (AOVS, aov_channel_names, parse_aovs, render_aovs
                                  split_channels)
 from npr_mi.field.voxelize import field_from_sdf, sphere_sdf
 
+from helpers import normal_where_opacity_reaches, soft_slab
+
 R = 0.6
 CAM = Camera(look_at((0.3, 2.0, 4.0)), 48, 48, np.radians(45))
 
@@ -195,42 +197,16 @@ def test_normal_grid_is_used_when_present(sphere):
     assert f.lookups["normal"] == 2 and f.lookups["sigma_cubic"] == 0
 
 
-def _soft_slab(scale=1.0):
-    """A slab below z = 0.25 whose σ ramps up over 4 voxels and whose normal grid turns from +z
-    (at the entry) to 70° off it (deep inside): the shell of a fitted surface, exaggerated."""
-    from npr_mi.field.grid import Field
-
-    n = 16
-    z = -1.0 + (np.arange(n) + 0.5) * 2.0 / n  # voxel centres along z (the grid's first axis)
-    sig = np.clip((0.25 - z) / 0.5, 0.0, 1.0) * 15.0 * scale
-    theta = np.radians(70.0) * np.clip((0.25 - z) / 1.0, 0.0, 1.0)
-    sigma = np.broadcast_to(sig[:, None, None], (n, n, n)).astype(np.float32).copy()
-    nrm = np.stack([np.sin(theta), np.zeros(n), np.cos(theta)], -1)
-    normal = np.broadcast_to(nrm[:, None, None, :], (n, n, n, 3)).astype(np.float32).copy()
-    return Field((-1, -1, -1), (1, 1, 1), sigma, normal=normal), z, sig, nrm
-
-
-def _normal_where_opacity_reaches(q, z, sig, nrm):
-    """The slab's normal on the ray x = y = 0 (downwards) where its opacity reaches ``q``:
-    σ and the normal grid interpolated linearly between voxel centres, σ integrated finely."""
-    zs = np.linspace(0.99, -0.99, 200001)
-    s = np.interp(zs, z, sig)
-    tau = np.concatenate([[0.0], np.cumsum(0.5 * (s[1:] + s[:-1]) * np.abs(np.diff(zs)))])
-    zq = zs[np.argmax(1.0 - np.exp(-tau) >= q)]
-    v = np.array([np.interp(zq, z, nrm[:, k]) for k in range(3)])
-    return v / np.linalg.norm(v)
-
-
 def test_normal_is_read_where_the_opacity_reaches_q():
     """The normal AOV is the normal grid's at the ray's entry into the surface (opacity q), not the
     weighted mean over the shell, which mixes in the normals of its inside."""
-    f, z, sig, nrm = _soft_slab()
+    f, z, sig, nrm = soft_slab()
     cam = Camera(look_at((0.0, 0.0, 4.0)), 5, 5, np.radians(2.0))
     wants = {}
     for q in (0.15, 0.6):
         got = render_aovs(f, cam, aovs="normal,opacity", step=0.01, normal_opacity=q)
         assert got["opacity"][2, 2] > 0.99
-        wants[q] = want = _normal_where_opacity_reaches(q, z, sig, nrm)
+        wants[q] = want = normal_where_opacity_reaches(q, z, sig, nrm)
         assert _angles(got["normal"][2, 2], want) < 1.0
         # the default half-voxel step finds the same point
         default = render_aovs(f, cam, aovs="normal", normal_opacity=q)["normal"][2, 2]
@@ -241,7 +217,7 @@ def test_normal_is_read_where_the_opacity_reaches_q():
 
 
 def test_rays_that_stay_below_q_take_the_weighted_mean():
-    f, *_ = _soft_slab(scale=0.005)  # a faint fog: opacity about 0.06 along the ray
+    f, *_ = soft_slab(scale=0.005)  # a faint fog: opacity about 0.06 along the ray
     cam = Camera(look_at((0.0, 0.0, 4.0)), 5, 5, np.radians(2.0))
     got = render_aovs(f, cam, aovs="normal,opacity", normal_opacity=0.15)
     assert 0.0 < got["opacity"][2, 2] < 0.15
@@ -286,7 +262,7 @@ def test_plugin_matches_render_aovs(tmp_path, sphere):
 
 def test_plugin_normal_opacity(tmp_path):
     """``normal_opacity`` of the plugin: the level of render_aovs, 0 for the weighted mean."""
-    f, z, sig, nrm = _soft_slab()
+    f, z, sig, nrm = soft_slab()
     path = save_field(f, tmp_path / "slab.npz")
     cam = Camera(look_at((0.0, 0.0, 4.0)), 5, 5, np.radians(2.0))
     for q, ref_q in ((0.6, 0.6), (0.0, None)):

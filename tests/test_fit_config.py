@@ -75,7 +75,8 @@ def test_from_dict_checks_every_key_and_value():
            ({"weights": {"alpha": -1.0}}, "weights.alpha"), ({"iterations": [1]}, "iterations"),
            ({"frozen": ["colour"]}, "frozen"), ({"sigma_init": 0.0}, "sigma_init"),
            ({"plateau": 1.0}, "plateau"), ({"plateau": -0.1}, "plateau"), ({"plateau_window": 1}, "plateau_window"),
-           ({"weights": {"env_gradient": -1.0}}, "weights.env_gradient")]
+           ({"weights": {"env_gradient": -1.0}}, "weights.env_gradient"),
+           ({"normal_opacity": 1.0}, "normal_opacity"), ({"normal_opacity": -0.1}, "normal_opacity")]
     for d, key in bad:
         with pytest.raises(ValueError, match=f"^{key}"):
             FitConfig.from_dict(d)

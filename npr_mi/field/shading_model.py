@@ -7,7 +7,10 @@ read through the field's own queries (:meth:`Field.eval_sigma` and friends: one
 sampling rule, one σ sanitiser); normals ``n`` either by central differences of σ
 (:func:`npr_mi.field.normals.central_difference_normal`) or, once
 :attr:`ShadingModel.use_normal_grid` is set, the normalised trilinear lookup of the
-field's normal grid; the dataset's lights ``k`` (directional irradiance or point
+field's normal grid — past a ray's entry into the surface (its opacity reaching
+:attr:`ShadingModel.normal_opacity`), the grid's normal at the entry, as the normal AOV
+reads it (:mod:`npr_mi.field.march`; the ``field_fit`` integrator carries it along the ray);
+the dataset's lights ``k`` (directional irradiance or point
 intensity / r², see :func:`normalize_lights`) shadowed by the transmittance ``V_k``
 toward the light (a grid, refreshed from the current σ); constant ambient radiance
 ``L_a`` and an optional SH environment ``E_sh`` for unknown lights, both seen past the
@@ -149,6 +152,9 @@ class ShadingModel:
         self.transport_points = 0  # lattice points the last refresh of those grids marched
         self.transport_res = 128  # their lattice's voxels along the box's largest side, at most
         self.use_normal_grid = False  # shade with the field's normal grid instead of −∇σ
+        #: With the normal grid: samples past the ray's entry into the surface (its opacity
+        #: reaching this level) are shaded with the normal read there (0: each with its own).
+        self.normal_opacity = 0.0
 
     @classmethod
     def from_field(cls, field: Field, lights=None, background=None) -> "ShadingModel":
@@ -171,6 +177,7 @@ class ShadingModel:
         model.transport_directions = int(cfg.get("transport_directions", 32))
         model.transport_res = int(cfg.get("transport_res", 128))
         model.use_normal_grid = shades_with_normal_grid(field)
+        model.normal_opacity = float(cfg.get("normal_opacity", 0.0))
         missing = [k for k in ("env", "sun_dir", "sun_E") if k in model.needed_params() and k not in m]
         if missing:
             raise ValueError("lights: the field has no fitted lights and none were given "
@@ -251,8 +258,11 @@ class ShadingModel:
         E = dr.fmax(self._param_color("sun_E", 0), 0.0)
         return l, E
 
-    def sample(self, p, wo, active=True):
+    def sample(self, p, wo, active=True, normal=None, given=None):
         """σ, colour and normal of the samples at world points ``p`` seen from direction ``wo``.
+
+        ``normal`` and the mask ``given`` (normal grid only): where ``given``, the samples are
+        shaded with ``normal`` instead of the grid's own (which is then not read).
 
         Returns
         -------
@@ -263,7 +273,10 @@ class ShadingModel:
         f = self.field
         if self.use_normal_grid:
             sigma = f.eval_sigma(p, active)
-            n = self.normal(p, wo, active)
+            if normal is None:
+                n = self.normal(p, wo, active)
+            else:
+                n = dr.select(given, normal, self.normal(p, wo, mi.Bool(active) & ~given))
         else:  # σ and its central differences from one stencil
             sigma, grad = f.eval_sigma_central(p, active)
             n = central_difference_normal(f, p, wo, active, grad=grad)

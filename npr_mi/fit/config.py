@@ -192,6 +192,11 @@ class FitConfig:
     lr_normal: float = 0.0
     """Adam learning rate of the normal grid in the refinement stage; 0 keeps it fixed (no gradient
     work).  Above 0 the grid is learned (TensoIR-style), held near its start by ``weights.normal_prior``."""
+    normal_opacity: float = 0.15
+    """Where the normal grid shades (the refinement stage, and the fitted field's renders): each
+    sample past a ray's entry into the surface — its opacity reaching this level — is shaded with
+    the normal read at the entry, as the normal AOV reads it (:data:`npr_mi.field.march.NORMAL_OPACITY`);
+    0: every sample with its own normal (the frozen baselines)."""
     specular: bool = True
     """Fit a roughness grid and a specular lobe (forced off for diffuse-only datasets)."""
     fixed_f0: float = 0.04
@@ -304,6 +309,9 @@ class FitConfig:
                   "lr_decay_per_stage", "normal_grid_blur", "fixed_f0"):
             if not getattr(self, k) >= 0:
                 raise ValueError(f"{k}: must be >= 0, got {getattr(self, k)}")
+        if not (0.0 <= self.normal_opacity < 1.0):
+            raise ValueError(f"normal_opacity: must lie in [0, 1) (0: each sample's own normal), "
+                             f"got {self.normal_opacity}")
         if len(self.background) != 3:
             raise ValueError(f"background: expected 3 values, got {self.background}")
         if self.light_init not in LIGHT_INITS:
@@ -392,7 +400,7 @@ _FIELD_TYPES = {
     "refine_iterations": int, "band_factor": int, "band_iterations": int, "band_albedo": bool,
     "lr_band": float,
     "band_normal_blur": float, "normal_filter_passes": int, "normal_filter_blur": float,
-    "normal_filter_spread": float, "normal_filter_range": float, "lr_normal": float, "specular": bool, "fixed_f0": float,
+    "normal_filter_spread": float, "normal_filter_range": float, "lr_normal": float, "normal_opacity": float, "specular": bool, "fixed_f0": float,
     "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool,
     "interreflection": bool, "transport_directions": int, "transport_res": int, "background": "floats",
     "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "plateau": float,
@@ -433,6 +441,7 @@ PRESET_TABLE = {
     "normal_filter_spread": (0.75,          0.75,              0.75, 0.75, 0.75),
     "normal_filter_range":  (15.0,          15.0,              15.0, 15.0, 15.0),
     "lr_normal":            (0.0,           0.0,               0.0, 0.0, 0.0),
+    "normal_opacity":       (0.15,          0.15,              0.15, 0.0, 0.0),
     "specular":             (True,          True,              True, True, True),
     "fixed_f0":             (0.04,          0.04,              0.04, 0.04, 0.04),
     "light_grid_res":       (128,           128,               128, 128, 128),

@@ -124,6 +124,7 @@ def _model_for(data: FitData, cfg: FitConfig, field: Field, specular: bool | Non
     m.interreflection = bool(cfg.interreflection)
     m.transport_directions = int(cfg.transport_directions)
     m.transport_res = int(cfg.transport_res)
+    m.normal_opacity = float(cfg.normal_opacity)
     return m
 
 
