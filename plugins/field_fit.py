@@ -202,7 +202,8 @@ class FieldFitIntegrator(RBIntegrator):
         Lrest = mi.Color3f(0.0 if primal else L_total)
         Arest = mi.Float(0.0 if primal else A_total)
         use_normal = (not primal) and δN is not None
-        # past the ray's entry into the surface (opacity q_in), the normal read there shades it
+        # past the ray's entry into the surface (opacity q_in), the normal read there (the crossing
+        # sample's) shades it, as npr_mi.field.march reads the normal AOV
         q_in = float(model.normal_opacity) if model.use_normal_grid else 0.0
         entry = q_in > 0.0
         n_in = mi.Vector3f(0.0)

@@ -158,3 +158,6 @@ def test_a_fitted_field_renders_with_the_normal_opacity_of_its_fit():
     assert model.use_normal_grid and model.normal_opacity == 0.15
     field.meta = {"shaded_with_normal_grid": True, "lights": lights, "fit_config": {}}
     assert ShadingModel.from_field(field).normal_opacity == 0.0
+    # a fit that learns its normal grid shades each sample with its own normal
+    field.meta["fit_config"] = {"normal_opacity": 0.15, "lr_normal": 0.03}
+    assert ShadingModel.from_field(field).normal_opacity == 0.0

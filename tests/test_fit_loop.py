@@ -478,3 +478,20 @@ def test_rays_are_ordered_by_sample_count_on_the_device():
     assert np.array_equal(one, np.argsort(key, kind="stable"))
     with pytest.raises(ValueError, match="buckets"):
         order_by_count(mi.Float(k), 0)
+
+
+def test_the_fit_shades_past_the_entry_with_the_normal_opacity_of_its_config(data):
+    """The fit's shading model takes ``normal_opacity`` from the config (0 in the frozen baselines, and
+    when the normal grid is learned); the field's renders then shade as the fit did."""
+    from npr_mi.field.grid import Field
+    from npr_mi.field.shading_model import ShadingModel
+    from npr_mi.fit.loop import _model_for
+
+    field = Field(data.bbox_min, data.bbox_max, np.zeros((8, 8, 8), np.float32))
+    assert _model_for(data, preset("default"), field).normal_opacity == 0.15
+    assert _model_for(data, preset("baseline"), field).normal_opacity == 0.0
+    assert _model_for(data, preset("default", lr_normal=0.03), field).normal_opacity == 0.0
+    field.normal = np.zeros((8, 8, 8, 3), np.float32)
+    field.meta = {"shaded_with_normal_grid": True, "lights": data.lights,
+                  "fit_config": preset("default").to_dict()}
+    assert ShadingModel.from_field(field).normal_opacity == 0.15

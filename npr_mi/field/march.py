@@ -6,13 +6,13 @@ skipping and symbolic branches, and the camera rays it is checked against are re
 API summary
 -----------
 ``render_aovs(field, camera, aovs=AOVS, step=None, spp=1, seed=0, skip_empty=True,
-normals="auto", jitter=None, normal_opacity=0.1) -> dict[str, np.ndarray]``
+normals="auto", jitter=None, normal_opacity=0.15) -> dict[str, np.ndarray]``
     Render the requested AOVs of ``field`` seen by ``camera``
     (:class:`npr_mi.data.cameras.Camera`).  Returns float32 arrays:
     ``albedo`` (H, W, 3), ``normal`` (H, W, 3), ``depth`` (H, W),
     ``roughness`` (H, W), ``opacity`` (H, W) — only the keys asked for.
 ``march(field, o, d, aovs, step=None, tmax=None, offset=0.5, skip_empty=True,
-normals="auto", active=True, max_iterations=None, normal_opacity=0.1) -> dict[str, Dr.Jit array]``
+normals="auto", active=True, max_iterations=None, normal_opacity=0.15) -> dict[str, Dr.Jit array]``
     The kernel on Dr.Jit rays: raw, *unnormalised* sums ``weight`` (= opacity)
     and ``depth``/``albedo``/``roughness`` (Σ wᵢ·xᵢ), ``normal`` (the normal where the
     opacity reaches ``normal_opacity``, times the opacity).

@@ -177,7 +177,7 @@ class ShadingModel:
         model.transport_directions = int(cfg.get("transport_directions", 32))
         model.transport_res = int(cfg.get("transport_res", 128))
         model.use_normal_grid = shades_with_normal_grid(field)
-        model.normal_opacity = float(cfg.get("normal_opacity", 0.0))
+        model.normal_opacity = shading_normal_opacity(cfg)
         missing = [k for k in ("env", "sun_dir", "sun_E") if k in model.needed_params() and k not in m]
         if missing:
             raise ValueError("lights: the field has no fitted lights and none were given "
@@ -472,6 +472,13 @@ class ShadingModel:
             t += step
             active &= (t < t1) & (tau < 30.0)
         return dr.exp(-dr.minimum(tau, 80.0))
+
+
+def shading_normal_opacity(cfg) -> float:
+    """The :attr:`ShadingModel.normal_opacity` of a fit with config ``cfg`` (a ``FitConfig`` or its
+    dict; 0 for configs from before the setting): 0 when the fit learns its normal grid."""
+    get = cfg.get if isinstance(cfg, dict) else (lambda k, d=None: getattr(cfg, k, d))
+    return 0.0 if float(get("lr_normal", 0.0) or 0.0) > 0 else float(get("normal_opacity", 0.0) or 0.0)
 
 
 def shades_with_normal_grid(field: Field) -> bool:

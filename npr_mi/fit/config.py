@@ -196,7 +196,8 @@ class FitConfig:
     """Where the normal grid shades (the refinement stage, and the fitted field's renders): each
     sample past a ray's entry into the surface — its opacity reaching this level — is shaded with
     the normal read at the entry, as the normal AOV reads it (:data:`npr_mi.field.march.NORMAL_OPACITY`);
-    0: every sample with its own normal (the frozen baselines)."""
+    0: every sample with its own normal (the frozen baselines, and a fit that learns the grid,
+    ``lr_normal > 0``, whose gradient would otherwise reach the grid at the entries alone)."""
     specular: bool = True
     """Fit a roughness grid and a specular lobe (forced off for diffuse-only datasets)."""
     fixed_f0: float = 0.04

@@ -71,7 +71,7 @@ from ..field.band import consolidate
 from ..field.grid import SIGMA_MAX, Field, clamp_sigma
 from ..field.normals import normal_blur_voxels
 from ..field.occupancy import max_pool, rays_meeting_cells, sample_support
-from ..field.shading_model import ShadingModel
+from ..field.shading_model import ShadingModel, shading_normal_opacity
 from ..jit import Frozen, constants, local_scatter_reductions, order_by_count, upload as upload_array
 from ..utils import grid_text, note, progress
 from . import losses
@@ -124,7 +124,7 @@ def _model_for(data: FitData, cfg: FitConfig, field: Field, specular: bool | Non
     m.interreflection = bool(cfg.interreflection)
     m.transport_directions = int(cfg.transport_directions)
     m.transport_res = int(cfg.transport_res)
-    m.normal_opacity = float(cfg.normal_opacity)
+    m.normal_opacity = shading_normal_opacity(cfg)
     return m
 
 
