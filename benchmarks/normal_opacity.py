@@ -14,7 +14,7 @@ chosen on, ``held-out`` for the others), so the report keeps them apart.  Writes
 
 Run::
 
-    python benchmarks/normal_opacity.py --fits tuning:out/spot.npz:out/data/spot ... \\
+    python benchmarks/normal_opacity.py [--fits tuning:out/demo/fit.npz:out/demo/dataset ...] \\
         [--levels none,0.05,0.1,0.15,0.2,0.25] [--views 16]
 """
 from __future__ import annotations
@@ -106,7 +106,9 @@ def plot(report: dict, path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--fits", nargs="+", required=True, metavar="ROLE:FIT.npz:DATASET")
+    ap.add_argument("--fits", nargs="+", metavar="ROLE:FIT.npz:DATASET",
+                    default=[f"tuning:out/{d}/fit.npz:out/{d}/dataset" for d in ("demo", "fandisk", "primitives")],
+                    help="default: the fits of benchmarks/normals.py (out/demo, out/fandisk, out/primitives)")
     ap.add_argument("--levels", default=",".join("none" if q is None else str(q) for q in LEVELS))
     ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--results", type=Path, default=RESULTS / "normal_opacity.json")
