@@ -75,7 +75,7 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
     def __init__(self, props=mi.Properties()):
         super().__init__(props)
         from npr_mi.field.normals import NORMAL_MODES
-        from npr_mi.field.march import AOVS, NORMAL_OPACITY, parse_aovs
+        from npr_mi.field.march import AOVS, NORMAL_OPACITY, check_normal_opacity, parse_aovs
 
         self.aovs = parse_aovs(props.get("aovs", ",".join(AOVS)))
         step = props.get("step", None)
@@ -87,9 +87,7 @@ class FieldAOVIntegrator(mi.SamplingIntegrator):
             raise ValueError(f"field_aov: normals must be one of {', '.join(NORMAL_MODES)}, "
                              f"got {self.normals!r}")
         q = float(props.get("normal_opacity", NORMAL_OPACITY))
-        if not (0.0 <= q < 1.0):
-            raise ValueError(f"field_aov: normal_opacity must lie in [0, 1) (0: the weighted mean), got {q}")
-        self.normal_opacity = q if q > 0.0 else None
+        self.normal_opacity = None if q == 0.0 else check_normal_opacity(q)  # 0: the weighted mean
         self.skip_empty = bool(props.get("skip_empty", True))
         self.jitter = bool(props.get("jitter", False))
         self.field = None

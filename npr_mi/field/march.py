@@ -556,7 +556,6 @@ def render_aovs(field, camera, aovs=AOVS, step=None, spp: int = 1, seed: int = 0
     check_step(field, step)
     jitter = (spp > 1) if jitter is None else bool(jitter)
     o, d, offset = camera_rays(camera, spp, seed, jitter)
-    check_normal_opacity(normal_opacity)
     raw = march(field, o, d, names, step=step, offset=offset, skip_empty=skip_empty, normals=normals,
                 normal_opacity=normal_opacity)
     if spp > 1:
