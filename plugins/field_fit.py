@@ -209,20 +209,15 @@ class FieldFitIntegrator(RBIntegrator):
         n_in = mi.Vector3f(0.0)
         entered = mi.Bool(False)
         while dr.hint(active, label="field_fit"):
+            n_given = n_in if entry else None  # None: every sample reads its own normal
             p = dr.fma(d, sample_distance(t0, k, off, delta), o)
             if dr.hint(primal, mode="scalar"):
-                if dr.hint(entry, mode="scalar"):
-                    sigma, c, nrm = model.sample(p, wo, active, normal=n_in, given=entered)
-                else:
-                    sigma, c, nrm = model.sample(p, wo, active)
+                sigma, c, nrm = model.sample(p, wo, active, normal=n_given, given=entered)
                 w, tr = absorb(T, sigma, delta)
                 L += w * c
             else:
                 with dr.resume_grad():
-                    if dr.hint(entry, mode="scalar"):
-                        sigma, c, nrm = model.sample(p, wo, active, normal=n_in, given=entered)
-                    else:
-                        sigma, c, nrm = model.sample(p, wo, active)
+                    sigma, c, nrm = model.sample(p, wo, active, normal=n_given, given=entered)
                     w_ad, tr = absorb(T, sigma, delta)
                     w = dr.detach(w_ad)
                     Lc = w * dr.detach(c)

@@ -151,3 +151,13 @@ def test_lean_is_dense_with_fewer_rays_and_steps():
     assert stage_kinds(lean) == stage_kinds(dense) == ["grid", "grid", "grid", "refine"]
     assert lean.batch_rays * 2 == dense.batch_rays and lean.resolutions == dense.resolutions
     assert sum(lean.iterations) + lean.refine_iterations < 0.8 * (sum(dense.iterations) + dense.refine_iterations)
+
+
+def test_the_fit_shades_at_the_level_the_normal_aov_reads():
+    """The fitting presets' ``normal_opacity`` is the normal AOV's level (the fit shades with the
+    normal that the styles draw), and the frozen baselines keep each sample's own normal."""
+    from npr_mi.field.march import NORMAL_OPACITY
+
+    for name in ("fast", "default", "quality", "fine", "dense", "lean"):
+        assert preset(name).normal_opacity == NORMAL_OPACITY, name
+    assert preset("baseline").normal_opacity == preset("baseline-fast").normal_opacity == 0.0
