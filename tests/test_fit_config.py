@@ -140,13 +140,15 @@ def test_fit_help_lists_every_preset_with_what_it_changes(capsys):
 
 
 def test_lean_is_dense_with_fewer_rays_and_steps():
-    """``lean`` changes only the schedule of ``dense``: no band, half the rays, shorter stages, and
-    no occlusion and one-bounce grids."""
+    """``lean`` changes only the schedule of ``dense``: no band, half the rays, shorter stages, no
+    occlusion and one-bounce grids, and no L1 albedo prior beside σ."""
     from npr_mi.fit.loop import stage_kinds
 
     lean, dense = preset("lean"), preset("dense")
     assert set(C.preset_differences("lean")) == {"iterations", "batch_rays", "refine_iterations", "band_factor",
-                                                 "ambient_occlusion", "interreflection"}
+                                                 "ambient_occlusion", "interreflection",
+                                                 "weights.tv_albedo_l1_sigma"}
+    assert lean.weights.tv_albedo_l1_sigma == 0 and dense.weights.tv_albedo_l1_sigma > 0
     assert not lean.ambient_occlusion and not lean.interreflection and dense.interreflection
     assert stage_kinds(lean) == stage_kinds(dense) == ["grid", "grid", "grid", "refine"]
     assert lean.batch_rays * 2 == dense.batch_rays and lean.resolutions == dense.resolutions

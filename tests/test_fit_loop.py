@@ -163,7 +163,7 @@ def test_hull_mask_of_one_voxel_is_its_block_dilated():
 # rate make them flicker between 0 and lr; a smaller rate over more steps descends (measured 0.49)
 @pytest.mark.parametrize("term,iterations,lr", [("alpha", 25, 8.0), ("entropy", 60, 2.0)])
 def test_a_ray_term_alone_lowers_itself(data, term, iterations, lr):
-    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "tv_albedo_l1", "normal", "entropy")}
+    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "tv_albedo_l1", "tv_albedo_l1_sigma", "normal", "entropy")}
     w = LossWeights(**{**zero, term: 1.0})
     res = fit_field(data, _tiny(resolutions=(16,), iterations=(iterations,), batch_rays=1024, weights=w,
                                 lr_sigma=lr, hull_carve=False), seed=1)
@@ -298,7 +298,7 @@ def test_albedo_shading_term_alone_unbakes_the_light_from_the_albedo(data):
     from npr_mi.fit.loop import step
     from npr_mi.fit.params import initial_params
 
-    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "tv_albedo_l1", "normal", "entropy")}
+    zero = {k: 0.0 for k in ("photometric", "alpha", "tv_sigma", "tv_albedo", "tv_albedo_l1", "tv_albedo_l1_sigma", "normal", "entropy")}
     cfg = _tiny(resolutions=(16,), iterations=(40,), tv_every=1, frozen=("sigma",),
                 weights=LossWeights(**zero, albedo_shading=1.0))
     hidden = FitData(data.cameras, data.images, [], data.bbox_min, data.bbox_max, diffuse_only=True)
@@ -334,10 +334,11 @@ def test_albedo_shading_term_alone_unbakes_the_light_from_the_albedo(data):
     assert st1.surface is None
 
 
-def test_l1_albedo_tv_weight_reaches_the_fit_and_lowers_the_albedo_variation(data):
-    """``weights.tv_albedo_l1`` with σ fixed: from the same noisy albedo, steps with the term end
-    with a lower L1 total variation of the albedo than the same steps without it, and stay
-    finite in [0, 1]."""
+@pytest.mark.parametrize("term,frozen", [("tv_albedo_l1", ("sigma",)), ("tv_albedo_l1_sigma", ())])
+def test_l1_albedo_tv_weight_reaches_the_fit_and_lowers_the_albedo_variation(data, term, frozen):
+    """``weights.tv_albedo_l1`` with σ fixed, ``weights.tv_albedo_l1_sigma`` beside a fitted σ: from
+    the same noisy albedo, steps with the term end with a lower L1 total variation of the albedo
+    than the same steps without it, and stay finite in [0, 1]."""
     from npr_mi.fit import losses
     from npr_mi.fit.loop import step
     from npr_mi.fit.params import initial_params
@@ -345,13 +346,14 @@ def test_l1_albedo_tv_weight_reaches_the_fit_and_lowers_the_albedo_variation(dat
     rng = np.random.default_rng(7)
     end = {}
     for w in (0.0, 1.0):
-        cfg = _tiny(resolutions=(16,), iterations=(12,), tv_every=1, frozen=("sigma",),
-                    weights=LossWeights(tv_albedo_l1=w))
+        cfg = _tiny(resolutions=(16,), iterations=(12,), tv_every=1, frozen=frozen,
+                    weights=LossWeights(**{"tv_albedo_l1": 0.0, term: w}))
         params = initial_params(data, cfg, False, unknown_lights=False)
         if not end:
             noise = rng.uniform(-0.2, 0.2, params["albedo"].shape).astype(np.float32)
         params["albedo"] = np.clip(params["albedo"] + noise, 0.0, 1.0)
         _, st = _first_stage(data, cfg, params)
+        assert ("sigma" in st.opt) == (not frozen)
         tv0 = float(losses.total_variation(st.opt["albedo"], st.tv_pairs, eps=losses.TV_L1_EPS)[0])
         for it in range(cfg.iterations[0]):
             step(st, it)
@@ -362,9 +364,10 @@ def test_l1_albedo_tv_weight_reaches_the_fit_and_lowers_the_albedo_variation(dat
     assert end[1.0] < 0.8 * end[0.0]
 
 
-def test_l1_albedo_tv_is_not_used_where_density_is_fitted(data, monkeypatch):
-    """The L1 albedo prior acts only in stages that fit no density: a fit whose grid stages fit σ
-    never evaluates it, and its refinement stage (σ fixed) does."""
+def test_each_l1_albedo_weight_acts_in_its_stages_at_its_grids_resolution(data, monkeypatch):
+    """``tv_albedo_l1`` acts only in the stages that fit no density, ``tv_albedo_l1_sigma`` only
+    in those that fit σ; each step's term is the weight × ``tv_every`` × the grid's largest side
+    / 128 times the L1 total variation."""
     from npr_mi.fit import loop, losses
 
     calls = []
@@ -372,16 +375,34 @@ def test_l1_albedo_tv_is_not_used_where_density_is_fitted(data, monkeypatch):
 
     def counting(t, pairs=None, eps=None):
         if eps is not None:
-            calls.append(loop.__name__)
+            calls.append(max(t.shape[:3]))
         return tv(t, pairs, eps=eps)
 
     monkeypatch.setattr(losses, "total_variation", counting)
-    w = LossWeights(tv_albedo_l1=1.0)
-    cfg = _tiny(resolutions=(16,), iterations=(4,), tv_every=1, refine_iterations=0, weights=w)
+    cfg = _tiny(resolutions=(8, 16), iterations=(2, 3), tv_every=1, refine_iterations=0,
+                weights=LossWeights(tv_albedo_l1=1.0, tv_albedo_l1_sigma=0.0))
     fit_field(data, cfg, freeze=False)  # every step traced: one call per step that evaluates it
     assert calls == []
     fit_field(data, cfg.replace(refine_iterations=3), freeze=False)
-    assert len(calls) == 3
+    assert calls == [16] * 3
+    calls.clear()
+    w = LossWeights(tv_albedo_l1=0.0, tv_albedo_l1_sigma=0.5)
+    fit_field(data, cfg.replace(refine_iterations=3, weights=w), freeze=False)
+    assert calls == [8] * 2 + [16] * 3  # the grid stages, not the refinement
+
+    # the weight that multiplies the term: the grid's side / 128, times the weight and tv_every
+    scales = []
+    opaque = loop.dr.opaque
+
+    def recording(tp, value, *a, **k):
+        if tp is mi.Float:
+            scales.append(float(value))
+        return opaque(tp, value, *a, **k)
+
+    monkeypatch.setattr(loop.dr, "opaque", recording)
+    fit_field(data, _tiny(resolutions=(8,), iterations=(1,), tv_every=2, refine_iterations=0, weights=w),
+              freeze=False)
+    assert pytest.approx(2 * 0.5 * 8 / losses.TV_L1_RES) in scales
 
 
 def test_fitted_grids_are_zero_where_no_lookup_can_read_them_and_render_the_same(data):

@@ -43,14 +43,20 @@ class LossWeights:
     """Total variation of the albedo grid."""
     tv_albedo_l1: float = 1.0
     """L1 total variation of the albedo grid (Charbonnier, ε = :data:`~npr_mi.fit.losses.TV_L1_EPS`,
-    scaled to a 128³ grid, see :data:`~npr_mi.fit.losses.TV_L1_RES`), in the stages that fit no
-    density (the refinement stage): a step costs its height whatever its width, so an albedo that
-    changes in steps (a texture's edges, a part's material) is cheap, and one that absorbs shading
-    errors wiggle by wiggle is not.  Alongside σ it steered the geometry (Adam makes its small
-    gradients in empty voxels full-size steps): a gap between two slabs stayed filled, fandisk's
-    normals lost 0.7°; hence only where σ is fixed.  At 1 (``default``, ``quality``, ``fine``)
-    albedo gains 0.4–0.9 dB on the tuning scenes for at most 0.23 dB of test PSNR; ``fast`` has
-    no refinement stage and keeps 0."""
+    scaled to the grid's resolution, see :data:`~npr_mi.fit.losses.TV_L1_RES`), in the stages that
+    fit no density (the refinement stage): a step costs its height whatever its width, so an albedo
+    that changes in steps (a texture's edges, a part's material) is cheap, and one that absorbs
+    shading errors wiggle by wiggle is not.  At 1 (``default``, ``quality``, ``fine``, ``dense``,
+    ``lean``) albedo gained 0.4–0.9 dB on the tuning scenes for at most 0.23 dB of test PSNR;
+    ``fast`` has no refinement stage and keeps 0.  Beside σ see :attr:`tv_albedo_l1_sigma`."""
+    tv_albedo_l1_sigma: float = 0.3
+    """The same L1 total variation of the albedo in the stages that fit σ (the grid stages and the
+    band), scaled to each stage's grid.  Without it the grid stages paint shading into the albedo
+    that the geometry should explain (fandisk's steps became bands of albedo).  At 0.3 (``default``,
+    ``quality``, ``fine``, ``dense``) the tuning scenes' albedo gained 0.2–2.3 dB and their normals
+    0.1–0.3° for up to 0.7 dB of test PSNR; at 1 cow's albedo lost 1 dB and bricks' 1.7 dB.  It slows
+    the band's opening of a thin gap (two slabs 3 fine voxels apart on a 32³ lattice: 300 band steps
+    instead of 100).  0 in ``fast``, ``lean`` and the frozen baselines."""
     normal: float = 1e-3
     """Normal consistency: ``Σ_i w_i max(0, n_i · ω)²`` over the samples of a ray, ω the ray
     direction (:func:`~npr_mi.fit.losses.normal_consistency`, back-propagated inside the march)."""
@@ -464,6 +470,7 @@ PRESET_TABLE = {
     "weights.tv_sigma":     (1e-6,          1e-6,              1e-6, 1e-06, 1e-06),
     "weights.tv_albedo":    (1e-3,          1e-3,              1e-3, 0.001, 0.001),
     "weights.tv_albedo_l1": (0.0,           1.0,               1.0, 0.0, 0.0),
+    "weights.tv_albedo_l1_sigma": (0.0,     0.3,               0.3, 0.0, 0.0),
     "weights.normal":       (1e-3,          1e-3,              1e-3, 0.001, 0.001),
     "weights.entropy":      (1e-3,          1e-3,              1e-3, 0.001, 0.001),
     "weights.normal_prior": (1.0,           1.0,               1.0, 1.0, 1.0),
@@ -480,7 +487,7 @@ PRESET_TABLE = {
 #: in a third of the default's time).
 _DENSE = {"band_factor": 0}
 _LEAN = {"band_factor": 0, "batch_rays": 4096, "iterations": (150, 150, 200), "refine_iterations": 30,
-         "ambient_occlusion": False, "interreflection": False}
+         "ambient_occlusion": False, "interreflection": False, "weights.tv_albedo_l1_sigma": 0.0}
 PRESET_TABLE = {k: v + (v[1], _DENSE.get(k, v[1]), _LEAN.get(k, v[1])) for k, v in PRESET_TABLE.items()}
 
 _PURPOSE = {

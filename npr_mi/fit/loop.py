@@ -513,15 +513,18 @@ def _step_on_device(st: Stage, o, d, target, alpha, jitter, tv: bool) -> tuple:
         for k, wk in (("band_sigma", w.tv_sigma), ("band_albedo", w.tv_albedo)):
             if wk > 0 and k in opt:
                 reg.append((cfg.tv_every * wk) * losses.total_variation(opt[k], st.band["pairs"]))
-        # the L1 albedo prior only where no density is fitted (the refinement): alongside σ, Adam
-        # makes its small gradients in empty and half-empty voxels full-size albedo steps, and
-        # these steered the geometry (two slabs' gap stayed filled; fandisk's normals +0.7°)
-        if w.tv_albedo_l1 > 0 and not any(k in opt for k in ("sigma", "band_sigma")):
-            R = cfg.resolutions[-1]  # the dense grid's; the band's lattice is band_factor× finer
-            for k, res in (("albedo", R), ("band_albedo", R * cfg.band_factor)):
+        # the L1 albedo prior: ``tv_albedo_l1`` where no density is fitted (the refinement),
+        # ``tv_albedo_l1_sigma`` beside σ (grid stages, band), each scaled to its grid's resolution
+        w_l1 = (w.tv_albedo_l1_sigma if any(k in opt for k in ("sigma", "band_sigma"))
+                else w.tv_albedo_l1)
+        if w_l1 > 0:
+            for k in ("albedo", "band_albedo"):
                 if k in opt:
+                    # the grid's largest side (the band's lattice: band_factor× the last grid stage's)
+                    res = (cfg.resolutions[-1] * cfg.band_factor if k.startswith("band_")
+                           else max(opt[k].shape[:3]))
                     pairs = st.band["pairs"] if k.startswith("band_") else st.tv_pairs
-                    reg.append((cfg.tv_every * w.tv_albedo_l1 * res / losses.TV_L1_RES)
+                    reg.append(dr.opaque(mi.Float, cfg.tv_every * w_l1 * res / losses.TV_L1_RES)
                                * losses.total_variation(opt[k], pairs, eps=losses.TV_L1_EPS))
         if st.surface is not None:
             sf = st.surface

@@ -70,10 +70,11 @@ ENV_DIRECTIONS = 64
 LIGHT_EPS = 1e-6
 #: ε of the Charbonnier penalty of the L1 total variation (:func:`total_variation`; albedo units).
 TV_L1_EPS = 1e-3
-#: Grid resolution at which ``weights.tv_albedo_l1`` applies as given.  A mean of absolute
-#: differences over an ``R³`` grid falls as ``1 / R`` for the same albedo (edges have area
-#: ``∝ R²``, pairs number ``∝ R³``), so the fit multiplies it by ``R / TV_L1_RES``: the same
-#: ``∫ |∇ρ| dV`` costs the same at every stage.
+#: Grid resolution at which ``weights.tv_albedo_l1`` and ``weights.tv_albedo_l1_sigma`` apply as
+#: given.  A mean of absolute differences over an ``R³`` grid falls as ``1 / R`` for the same
+#: albedo (edges have area ``∝ R²``, pairs number ``∝ R³``), so the fit multiplies it by
+#: ``R / TV_L1_RES``, ``R`` the largest side of the stage's grid: the same ``∫ |∇ρ| dV`` costs the
+#: same at every stage.
 TV_L1_RES = 128
 _Y00 = 0.28209479177387814  # the constant SH basis function
 
