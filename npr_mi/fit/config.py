@@ -54,9 +54,10 @@ class LossWeights:
     band), scaled to each stage's grid.  Without it the grid stages paint shading into the albedo
     that the geometry should explain (fandisk's steps became bands of albedo).  At 0.3 (``default``,
     ``quality``, ``fine``, ``dense``) the tuning scenes' albedo gained 0.2–2.3 dB and their normals
-    0.1–0.3° for up to 0.7 dB of test PSNR; at 1 cow's albedo lost 1 dB and bricks' 1.7 dB.  It slows
-    the band's opening of a thin gap (two slabs 3 fine voxels apart on a 32³ lattice: 300 band steps
-    instead of 100).  0 in ``fast``, ``lean`` and the frozen baselines."""
+    0.1–0.3° for up to 0.7 dB of test PSNR; at 1 cow's albedo lost 1 dB and bricks' 1.7 dB.  In
+    ``fast`` (0.3 too) every shipped scene's albedo gained 0.5–2.4 dB, normals moved by at most
+    0.35°, at the same fit time.  It slows the band's opening of a thin gap (two slabs 3 fine voxels
+    apart on a 32³ lattice: 300 band steps instead of 100).  0 in ``lean`` and the frozen baselines."""
     normal: float = 1e-3
     """Normal consistency: ``Σ_i w_i max(0, n_i · ω)²`` over the samples of a ray, ω the ray
     direction (:func:`~npr_mi.fit.losses.normal_consistency`, back-propagated inside the march)."""
@@ -470,7 +471,7 @@ PRESET_TABLE = {
     "weights.tv_sigma":     (1e-6,          1e-6,              1e-6, 1e-06, 1e-06),
     "weights.tv_albedo":    (1e-3,          1e-3,              1e-3, 0.001, 0.001),
     "weights.tv_albedo_l1": (0.0,           1.0,               1.0, 0.0, 0.0),
-    "weights.tv_albedo_l1_sigma": (0.0,     0.3,               0.3, 0.0, 0.0),
+    "weights.tv_albedo_l1_sigma": (0.3,     0.3,               0.3, 0.0, 0.0),
     "weights.normal":       (1e-3,          1e-3,              1e-3, 0.001, 0.001),
     "weights.entropy":      (1e-3,          1e-3,              1e-3, 0.001, 0.001),
     "weights.normal_prior": (1.0,           1.0,               1.0, 1.0, 1.0),
