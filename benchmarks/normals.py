@@ -12,7 +12,10 @@ the normal AOV over the ground-truth foreground of the 16 test views for:
 * ``bil:S:B:P:A:K`` — the crease-preserving grid (what band fits store,
   :func:`npr_mi.field.normals.filtered_normals`): the ``sat:S:B`` grid, then ``K`` passes of
   a bilateral filter of spatial σ ``P`` voxels and range ``A`` degrees over the surface's shell,
-  which averages normals that face the same way and leaves creases alone.
+  which averages normals that face the same way and leaves creases alone;
+* ``den:S:B0:B:P:A:K`` — the same passes (the shell and weights of the ``sat:S:B0`` occupancy) on
+  the normals of σ itself blurred by ``B`` voxels instead of the saturated occupancy's (a
+  benchmark-only candidate: ``results/normals_density.json``).
 
 A fit with a sparse band is measured on its band's lattice (σ from
 :meth:`~npr_mi.field.grid.Field.lattice_sigma`, the candidate written to the band's normal
@@ -68,10 +71,28 @@ BAND_VARIANTS = ["sat:20:3", "sat:20:1.6", "bil:20:1.6:3:20:8", "bil:20:1.6:3:15
                  "bil:20:1.2:3:15:8", "bil:20:1.6:3:15:5"]
 
 
+def _density_filtered(sigma, sat, sat_blur, blur, spread, range_deg, passes):
+    """``den`` candidates: the normals of σ itself (no saturation) under a light Gaussian of
+    ``blur`` voxels, then the bilateral passes over the shell of the saturated occupancy (its
+    level, blur and gradient weights as :func:`filtered_normals` uses them)."""
+    from npr_mi.field.normals import _gradient_normals, bilateral_normals, blurred_occupancy
+
+    _, g = blurred_occupancy(sigma, blur, None, np.float32)
+    n, _ = _gradient_normals(g, None)
+    del g
+    G, gs = blurred_occupancy(sigma, sat_blur, sat, np.float32)
+    weight = np.linalg.norm(gs, axis=-1)
+    del gs
+    shell = (G > 1e-3) & (G < 1.0 - 1e-3) & np.any(n != 0.0, axis=-1)
+    return bilateral_normals(n, weight, shell, spread, range_deg, passes) if passes > 0 else n
+
+
 def _grid(field, sigma, variant):
     if variant == "cubic":
         return None
     parts = variant.split(":")
+    if parts[0] == "den":
+        return _density_filtered(sigma, *(float(p) for p in parts[1:6]), int(parts[6]))
     if parts[0] == "raw":
         return smoothed_normals(sigma, float(parts[1]))
     if parts[0] == "bil":
