@@ -401,8 +401,11 @@ def _two_slabs_data(gap_voxels: float, lattice: int = 32, res: int = 64):
 def test_the_band_opens_a_gap_the_dense_grid_fills():
     """Two slabs 3 fine voxels apart (1.5 voxels of the 16³ grid): the dense fit leaves density in
     the gap, the band stage empties it (measured: median σ on the gap's mid-plane 0.29 of the
-    slabs' with the dense grid, 0.0 with the band at ``lr_band`` 0.5; the default 0.125 takes
-    100 steps to 0.18)."""
+    slabs' with the dense grid, 0.03 with the band at ``lr_band`` 0.5 after 100 steps; the default
+    0.125 takes 100 steps to 0.18).  The L1 albedo prior beside σ (``fast``'s 0.3) slows it: 0.35
+    after 100 band steps, 0.02 after 300."""
+    import dataclasses
+
     from npr_mi.fit import fit_field
     from npr_mi.fit.config import preset
 
@@ -412,14 +415,16 @@ def test_the_band_opens_a_gap_the_dense_grid_fills():
     mid = mi.Point3f(mi.Float(np.zeros_like(yy)), mi.Float(yy), mi.Float(zz))
     inside = mi.Point3f(mi.Float(np.full_like(yy, (g + w) / 2)), mi.Float(yy), mi.Float(zz))
     ratio = {}
-    for bf in (0, 2):
+    for bf, l1, steps in ((0, 0.0, 100), (2, 0.0, 100), (2, 0.3, 300)):
         cfg = preset("fast", resolutions=(8, 16), iterations=(60, 60), batch_rays=2048, band_factor=bf,
-                     band_iterations=100, refine_iterations=0, shadow_refresh=20, light_grid_res=16,
+                     band_iterations=steps, refine_iterations=0, shadow_refresh=20, light_grid_res=16,
                      lr_band=0.5)
+        cfg = cfg.replace(weights=dataclasses.replace(cfg.weights, tv_albedo_l1_sigma=l1))
         f = fit_field(data, cfg, seed=0).field
-        ratio[bf] = float(np.median(np.array(f.eval_sigma(mid))) / np.median(np.array(f.eval_sigma(inside))))
-    assert ratio[0] > 0.15, ratio
-    assert ratio[2] < 0.05, ratio
+        ratio[bf, l1] = float(np.median(np.array(f.eval_sigma(mid))) / np.median(np.array(f.eval_sigma(inside))))
+    assert ratio[0, 0.0] > 0.15, ratio
+    assert ratio[2, 0.0] < 0.05, ratio
+    assert ratio[2, 0.3] < 0.05, ratio
 
 
 def test_without_band_albedo_the_dense_albedo_goes_on_being_fitted(sphere_data):
