@@ -73,18 +73,9 @@ BAND_VARIANTS = ["sat:20:3", "sat:20:1.6", "bil:20:1.6:3:20:8", "bil:20:1.6:3:15
 
 def _density_filtered(sigma, sat, sat_blur, blur, spread, range_deg, passes):
     """``den`` candidates: the normals of σ itself (no saturation) under a light Gaussian of
-    ``blur`` voxels, then the bilateral passes over the shell of the saturated occupancy (its
-    level, blur and gradient weights as :func:`filtered_normals` uses them)."""
-    from npr_mi.field.normals import _gradient_normals, bilateral_normals, blurred_occupancy
-
-    _, g = blurred_occupancy(sigma, blur, None, np.float32)
-    n, _ = _gradient_normals(g, None)
-    del g
-    G, gs = blurred_occupancy(sigma, sat_blur, sat, np.float32)
-    weight = np.linalg.norm(gs, axis=-1)
-    del gs
-    shell = (G > 1e-3) & (G < 1.0 - 1e-3) & np.any(n != 0.0, axis=-1)
-    return bilateral_normals(n, weight, shell, spread, range_deg, passes) if passes > 0 else n
+    ``blur`` voxels, filtered over the shell of the saturated occupancy with its weights."""
+    own = smoothed_normals(sigma, blur, dtype=np.float32)
+    return filtered_normals(sigma, sat_blur, sat, spread, range_deg, passes, normal=own)
 
 
 def _grid(field, sigma, variant):

@@ -55,6 +55,28 @@ def test_bilateral_normals_keep_creases_that_a_gaussian_of_the_same_reach_rounds
     assert np.allclose(nz[nz > 0], 1.0, atol=1e-5)
 
 
+def test_filtered_normals_filter_given_normals_over_the_occupancys_shell():
+    """``normal=``: the passes run on the given normals (here σ's own, unsaturated), over the shell
+    and with the weights of the saturated occupancy; given the occupancy's own normals, the
+    result is the default's."""
+    from npr_mi.field.normals import blurred_occupancy
+
+    sigma, p, sdf = _noisy_cube()
+    own = smoothed_normals(sigma, 1.0, 20.0, dtype=np.float32)
+    assert np.array_equal(filtered_normals(sigma, 1.0, 20.0, 2.5, 20.0, 4, normal=own),
+                          filtered_normals(sigma, 1.0, 20.0, 2.5, 20.0, 4))
+    raw = smoothed_normals(sigma, 0.5, dtype=np.float32)
+    got = filtered_normals(sigma, 1.0, 20.0, 2.5, 20.0, 4, normal=raw)
+    G, g = blurred_occupancy(sigma, 1.0, 20.0, np.float32)
+    shell = (G > 1e-3) & (G < 1.0 - 1e-3) & np.any(raw != 0.0, axis=-1)
+    ref = bilateral_normals(raw, np.linalg.norm(g, axis=-1), shell, 2.5, 20.0, 4)
+    assert np.array_equal(got, ref)
+    assert np.array_equal(got[~shell], raw[~shell]) and not np.array_equal(got[shell], raw[shell])
+    assert np.array_equal(filtered_normals(sigma, 1.0, 20.0, 2.5, 20.0, 0, normal=raw), raw)
+    with pytest.raises(ValueError, match="normal"):
+        filtered_normals(sigma, 1.0, 20.0, 2.5, 20.0, 4, normal=raw[:-1])
+
+
 def test_bilateral_normals_leave_inactive_and_undefined_points_alone():
     rng = np.random.default_rng(0)
     n = rng.normal(size=(6, 7, 8, 3)).astype(np.float32)

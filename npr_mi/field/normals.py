@@ -317,7 +317,7 @@ def bilateral_normals(normal: np.ndarray, weight: np.ndarray, active: np.ndarray
 
 
 def filtered_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None, spread: float,
-                     range_deg: float, passes: int, dtype=np.float32) -> np.ndarray:
+                     range_deg: float, passes: int, dtype=np.float32, normal: np.ndarray | None = None) -> np.ndarray:
     """A crease-preserving normal grid: :func:`smoothed_normals` at a light ``blur``, then
     :func:`bilateral_normals` on the surface's shell.
 
@@ -335,6 +335,9 @@ def filtered_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None, sp
         Its range parameter in degrees (see :func:`bilateral_normals`).
     passes : int
         Bilateral passes; 0 gives :func:`smoothed_normals` of ``blur``.
+    normal : (Z, Y, X, 3) array, optional
+        Normals to filter instead of the occupancy's own (e.g. :func:`smoothed_normals` of σ
+        itself); the shell and the neighbours' weights stay the occupancy's.
 
     Returns
     -------
@@ -349,6 +352,10 @@ def filtered_normals(sigma: np.ndarray, blur: float, sigma_sat: float | None, sp
     G, g = blurred_occupancy(sigma, blur, sigma_sat, dtype)
     n, mag = _gradient_normals(g, sigma_sat)
     del g
+    if normal is not None:
+        n = np.asarray(normal, np.float32)
+        if n.shape != G.shape + (3,):
+            raise ValueError(f"normal: expected shape {G.shape + (3,)}, got {n.shape}")
     if passes > 0:
         shell = (G > 1e-3) & (G < 1.0 - 1e-3) & np.any(n != 0.0, axis=-1)
         del G
