@@ -3,6 +3,7 @@ import ast
 import dataclasses
 import inspect
 import json
+import re
 
 import pytest
 
@@ -44,7 +45,8 @@ def test_descriptions_say_exactly_what_differs_from_default():
         assert sorted(C.preset_differences(name)) == differs
         desc = PRESET_DESCRIPTIONS[name]
         for k in PRESET_TABLE:  # every differing field is named, no other field is
-            assert (f"{k}=" in desc) == (k in differs), (name, k)
+            named = re.search(rf"(?<![\w.]){re.escape(k)}=", desc) is not None  # not env_specular= for specular=
+            assert named == (k in differs), (name, k)
     # the fast preset drops the refinement stage, and says so
     assert preset("fast").refine_iterations == 0 and preset("default").refine_iterations > 0
     assert "refine_iterations=0" in PRESET_DESCRIPTIONS["fast"]

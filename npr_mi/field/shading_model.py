@@ -1,6 +1,7 @@
 """The shading state of a :class:`~npr_mi.field.grid.Field`: what radiance a sample sends to the camera.
 
-``c = ρ · (Σ_k E_k max(n·l_k, 0) V_k / π + (L_a + E_sh(n) / π) A + L_1) + Σ_k f_s(n, l_k, ω_o; r) E_k max(n·l_k, 0) V_k``
+``c = ρ · (Σ_k E_k max(n·l_k, 0) V_k / π + (L_a + E_sh(n) / π) A + L_1) + Σ_k f_s(n, l_k, ω_o; r) E_k max(n·l_k, 0) V_k
++ E_s(n·ω_o, r) (L_a + L_sh(ω_r)) A``
 
 with albedo ρ, σ, roughness ``r`` and (in the refinement stage) the normal grid all
 read through the field's own queries (:meth:`Field.eval_sigma` and friends: one
@@ -19,7 +20,10 @@ set (else ``A = 1``); the light of one bounce off the field's own surface ``L_1`
 :attr:`ShadingModel.interreflection` is set (else 0; both grids of
 :mod:`npr_mi.field.transport`, see :meth:`ShadingModel.refresh_shadows`); and a GGX specular
 lobe ``f_s`` with a fixed Fresnel ``F0`` (only when the scene is not diffuse-only;
-``f_s max(n·l, 0)`` is bounded by :data:`SPEC_COS_MAX`).
+``f_s max(n·l, 0)`` is bounded by :data:`SPEC_COS_MAX`); with :attr:`ShadingModel.env_specular`
+the same lobe reflects the ambient and the environment's radiance ``L_sh`` from the mirror
+direction ``ω_r`` of ``ω_o``, weighted by its directional albedo ``E_s`` (:func:`ggx_env_albedo_table`)
+and seen past the field with the same ``A``.
 
 The fit optimises the field's grids through :meth:`Field.bind` (Dr.Jit tensors) and
 the light parameters held here; a fitted field carries this state in its ``meta``
@@ -29,6 +33,7 @@ integrator.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import drjit as dr
@@ -39,7 +44,7 @@ from ..jit import aligned, safe_normalize, upload
 from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
 from .grid import Field, cell_centers, grid_shape, ray_box
 from .normals import central_difference_normal, smoothed_normals
-from .sh import sh_count, sh_irradiance
+from .sh import sh_basis, sh_count, sh_irradiance
 from .transport import ambient_transport, extend_inward, surface_shell
 
 #: Upper bound of the specular lobe times the cosine, ``f_s(n, l, ω_o) max(n·l, 0)``: near
@@ -47,6 +52,9 @@ from .transport import ambient_transport, extend_inward, surface_shell
 #: half vector meets the normal (a moving fitted sun, a voxel left at roughness 0) would
 #: send an unbounded colour to its ray.  The peak at roughness 0.2 (normal incidence) is ~2.
 SPEC_COS_MAX = 8.0
+
+#: Texels per side of :func:`ggx_env_albedo_table`.
+ENV_ALBEDO_SIZE = 32
 
 #: Field grids a model's parameters may bind (everything else is a light parameter).
 GRID_PARAMS = ("sigma", "albedo", "roughness", "normal", "band_sigma", "band_albedo", "band_normal")
@@ -86,6 +94,18 @@ def normalize_lights(lights) -> list[dict]:
     return out
 
 
+def smith_schlick_g(nl, nv, a):
+    """Smith–Schlick masking–shadowing ``G`` of the GGX lobe (``k = α / 2``), for cosines
+    ``nl``, ``nv`` already clamped to ``(0, 1]``; plain arithmetic (numpy or Dr.Jit)."""
+    k = 0.5 * a
+    return (nl / (nl * (1.0 - k) + k)) * (nv / (nv * (1.0 - k) + k))
+
+
+def schlick_fresnel(vh, f0):
+    """Schlick's Fresnel ``F0 + (1 − F0)(1 − ω·h)⁵`` for ``vh`` in ``[0, 1]`` (numpy or Dr.Jit)."""
+    return f0 + (1.0 - f0) * (1.0 - vh) ** 5
+
+
 def ggx_specular(n, l, wo, rough, f0: float):
     """GGX microfacet BRDF (Smith–Schlick G, Schlick F) times nothing else; scalars in Dr.Jit.
 
@@ -100,11 +120,47 @@ def ggx_specular(n, l, wo, rough, f0: float):
     nv = dr.clip(dr.dot(n, wo), 1e-4, 1.0)
     den = nh * nh * (a2 - 1.0) + 1.0
     D = a2 / (math.pi * den * den)
-    k = 0.5 * a
-    G = (nl / (nl * (1.0 - k) + k)) * (nv / (nv * (1.0 - k) + k))
+    G = smith_schlick_g(nl, nv, a)
     vh = dr.clip(dr.dot(wo, h), 0.0, 1.0)
-    F = f0 + (1.0 - f0) * dr.power(1.0 - vh, 5.0)
+    F = schlick_fresnel(vh, f0)
     return D * G * F / (4.0 * nl * nv)
+
+
+@functools.lru_cache(maxsize=8)
+def ggx_env_albedo_table(f0: float, size: int = ENV_ALBEDO_SIZE, samples: int = 48) -> np.ndarray:
+    """Directional albedo ``E_s(μ_o, r) = ∫ f_s(n, l, ω_o; r) max(n·l, 0) dl`` of :func:`ggx_specular`.
+
+    The fraction of a uniform environment's radiance that the GGX lobe reflects toward ``ω_o``:
+    the specular part of the light a glossy surface sends back from an ambient or an environment
+    (split-sum image-based lighting, with the lobe's own D, G and F).  A ``(size, size)`` table,
+    rows ``r`` and columns ``μ_o = n·ω_o`` at the texel centres ``(i + ½) / size``, integrated by
+    sampling half vectors from ``D(h) (n·h)`` on a ``samples × samples`` stratified grid
+    (deterministic): ``E_s ≈ mean F G (ω_o·h) / ((n·h)(n·ω_o))`` over the reflected directions
+    above the surface.  Values in ``[0, 1]``.
+    """
+    if not 0.0 <= f0 <= 1.0:
+        raise ValueError(f"f0: expected a value in [0, 1], got {f0}")
+    t = (np.arange(size) + 0.5) / size
+    u = (np.arange(samples) + 0.5) / samples
+    U, V = np.meshgrid(u, u, indexing="ij")
+    U, V = U.ravel(), V.ravel()
+    out = np.zeros((size, size))
+    for i, r in enumerate(t):
+        a = max(r * r, 2e-3)
+        a2 = a * a
+        ch = np.sqrt((1.0 - U) / (1.0 + (a2 - 1.0) * U))  # cos θ_h ~ D(h)(n·h)
+        sh = np.sqrt(np.maximum(1.0 - ch * ch, 0.0))
+        phi = 2.0 * np.pi * V
+        h = np.stack([sh * np.cos(phi), sh * np.sin(phi), ch], -1)
+        mu = t[:, None]                                   # (μ, samples)
+        vh = h[None, :, 0] * np.sqrt(1.0 - mu * mu) + h[None, :, 2] * mu   # ω_o · h
+        nl = 2.0 * vh * h[None, :, 2] - mu                # n · l of the mirror of ω_o about h
+        # f_s (n·l) / pdf(l) with l drawn from D: D cancels, F G (ω_o·h) / ((n·h)(n·ω_o)) is left
+        G = smith_schlick_g(np.clip(nl, 1e-4, 1.0), mu, a)
+        F = schlick_fresnel(np.clip(vh, 0.0, 1.0), f0)
+        w = np.where((nl > 0.0) & (vh > 0.0), F * G * vh / (ch[None, :] * mu), 0.0)
+        out[i] = w.mean(axis=1)
+    return np.clip(out, 0.0, 1.0).astype(np.float32)
 
 
 class ShadingModel:
@@ -155,6 +211,11 @@ class ShadingModel:
         #: With the normal grid: samples past the ray's entry into the surface (its opacity
         #: reaching this level) are shaded with the normal read there (0: each with its own).
         self.normal_opacity = 0.0
+        #: With the specular lobe: also reflect the ambient and the environment through it
+        #: (``E_s(n·ω_o, r) L(ω_r) A``, see :func:`ggx_env_albedo_table`; off: the lobe reflects
+        #: the direct lights only, as fields fitted before it shade).
+        self.env_specular = False
+        self._env_albedo = None
 
     @classmethod
     def from_field(cls, field: Field, lights=None, background=None) -> "ShadingModel":
@@ -178,6 +239,7 @@ class ShadingModel:
         model.transport_res = int(cfg.get("transport_res", 128))
         model.use_normal_grid = shades_with_normal_grid(field)
         model.normal_opacity = shading_normal_opacity(cfg)
+        model.env_specular = bool(cfg.get("env_specular", False))
         missing = [k for k in ("env", "sun_dir", "sun_E") if k in model.needed_params() and k not in m]
         if missing:
             raise ValueError("lights: the field has no fitted lights and none were given "
@@ -282,11 +344,14 @@ class ShadingModel:
             n = central_difference_normal(f, p, wo, active, grad=grad)
         rho = f.eval_albedo(p, active)
         rough = f.eval_roughness(p, active) if self.specular else None
-        diffuse, direct = self._lighting(p, n, active)
+        env_spec = self.specular and self.env_specular
+        diffuse, direct, ambient = self._lighting(p, n, active, wo=wo if env_spec else None)
         spec = mi.Color3f(0.0)
         if self.specular:
             for l, EV, cos in direct:
                 spec += dr.minimum(ggx_specular(n, l, wo, rough, self.f0) * cos, SPEC_COS_MAX) * EV
+        if env_spec:
+            spec += self.env_albedo(dr.dot(n, wo), rough) * ambient
         col = rho * diffuse + spec
         return sigma, col, n
 
@@ -296,8 +361,19 @@ class ShadingModel:
         ``ρ D + specular``), lights, environment and shadows as in :meth:`sample`."""
         return self._lighting(p, n, active)[0]
 
-    def _lighting(self, p, n, active=True):
-        """The diffuse light ``D`` and, per shadowed direct light, ``(l, E V, max(n·l, 0))``."""
+    def env_albedo(self, mu, rough):
+        """:func:`ggx_env_albedo_table` of the lobe's ``F0`` looked up (bilinear) at ``μ_o``, ``r``."""
+        if self._env_albedo is None:
+            t = ggx_env_albedo_table(round(self.f0, 6))
+            self._env_albedo = mi.Texture2f(mi.TensorXf(upload(t.ravel()), (t.shape[0], t.shape[1], 1)),
+                                            filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+        uv = mi.Point2f(dr.clip(mu, 0.0, 1.0), dr.clip(rough, 0.0, 1.0))
+        return self._env_albedo.eval(uv)[0]
+
+    def _lighting(self, p, n, active=True, wo=None):
+        """The diffuse light ``D``, per shadowed direct light ``(l, E V, max(n·l, 0))``, and (with
+        ``wo``) the radiance of the ambient and the environment from the mirror direction of ``wo``
+        about ``n``, seen past the field as the diffuse ambient is (else 0)."""
         f = self.field
         irr = mi.Color3f(0.0)
         amb = mi.Color3f(0.0)
@@ -338,9 +414,20 @@ class ShadingModel:
             terms.append((l, EV, cos))
         # the slowly varying transport grids take no gradient through where they are read
         u_tr = dr.detach(u_sh) if u_sh is not None else None
+        refl = mi.Color3f(0.0)
+        if wo is not None:  # the ambient and the environment toward the mirror direction
+            refl = mi.Color3f(amb)
+            if self.unknown_lights:
+                r = 2.0 * dr.dot(n, wo) * n - wo
+                Y = sh_basis(r, self.sh_degree)
+                L = mi.Color3f(0.0)
+                for k in range(len(Y)):
+                    L += self._param_color("env", k) * Y[k]
+                refl += dr.fmax(L, 0.0)
         if "ao" in self.shadow:  # the ambient and the environment, seen past the field
             A = self.shadow["ao"].eval(u_tr, active=active)[0]
             amb = amb * A
+            refl = refl * A
             if env is not None:
                 env = env * A
         if env is not None:
@@ -348,7 +435,7 @@ class ShadingModel:
         if "indirect" in self.shadow:  # the field's own light, one bounce
             L1 = self.shadow["indirect"].eval(u_tr, active=active)
             amb = amb + mi.Color3f(L1[0], L1[1], L1[2])
-        return irr * (1.0 / math.pi) + amb, terms
+        return irr * (1.0 / math.pi) + amb, terms, refl
 
     # --- shadows ------------------------------------------------------------
     def shadow_keys(self) -> list:

@@ -209,6 +209,13 @@ class FitConfig:
     """Fit a roughness grid and a specular lobe (forced off for diffuse-only datasets)."""
     fixed_f0: float = 0.04
     """Normal-incidence Fresnel reflectance of the specular lobe."""
+    env_specular: bool = True
+    """With the specular lobe: the lobe reflects the ambient and the environment too, not only the
+    direct lights (``E_s(n·ω_o, r) L(ω_r) A``: the lobe's directional albedo, the ambient's and the
+    environment's radiance from the mirror direction, the occlusion the diffuse ambient sees;
+    :func:`npr_mi.field.shading_model.ggx_env_albedo_table`).  A glossy surface under a uniform
+    ambient sends back a grey, view-dependent share of it (3 % of teapot's radiance, twice its
+    sun's specular) that a model without it paints into the albedo.  Off in the frozen baselines."""
     light_grid_res: int = 128
     """Maximum resolution of the light-transmittance (shadow) grids."""
     shadow_refresh: int = 100
@@ -408,7 +415,7 @@ _FIELD_TYPES = {
     "refine_iterations": int, "band_factor": int, "band_iterations": int, "band_albedo": bool,
     "lr_band": float,
     "band_normal_blur": float, "normal_filter_passes": int, "normal_filter_blur": float,
-    "normal_filter_spread": float, "normal_filter_range": float, "lr_normal": float, "normal_opacity": float, "specular": bool, "fixed_f0": float,
+    "normal_filter_spread": float, "normal_filter_range": float, "lr_normal": float, "normal_opacity": float, "specular": bool, "fixed_f0": float, "env_specular": bool,
     "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool,
     "interreflection": bool, "transport_directions": int, "transport_res": int, "background": "floats",
     "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "plateau": float,
@@ -452,6 +459,7 @@ PRESET_TABLE = {
     "normal_opacity":       (0.15,          0.15,              0.15, 0.0, 0.0),
     "specular":             (True,          True,              True, True, True),
     "fixed_f0":             (0.04,          0.04,              0.04, 0.04, 0.04),
+    "env_specular":         (True,          True,              True, False, False),
     "light_grid_res":       (128,           128,               128, 128, 128),
     "shadow_refresh":       (100,           100,               100, 100, 100),
     "ambient_occlusion":    (False,         True,              True, False, False),

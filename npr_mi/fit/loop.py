@@ -125,6 +125,7 @@ def _model_for(data: FitData, cfg: FitConfig, field: Field, specular: bool | Non
     m.transport_directions = int(cfg.transport_directions)
     m.transport_res = int(cfg.transport_res)
     m.normal_opacity = shading_normal_opacity(cfg)
+    m.env_specular = bool(cfg.env_specular)
     return m
 
 
