@@ -40,7 +40,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..jit import aligned, safe_normalize, upload
+from ..jit import aligned, constant, safe_normalize, upload
 from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
 from .grid import Field, cell_centers, grid_shape, ray_box
 from .normals import central_difference_normal, smoothed_normals
@@ -215,7 +215,6 @@ class ShadingModel:
         #: (``E_s(n·ω_o, r) L(ω_r) A``, see :func:`ggx_env_albedo_table`; off: the lobe reflects
         #: the direct lights only, as fields fitted before it shade).
         self.env_specular = False
-        self._env_albedo = None
 
     @classmethod
     def from_field(cls, field: Field, lights=None, background=None) -> "ShadingModel":
@@ -362,13 +361,20 @@ class ShadingModel:
         return self._lighting(p, n, active)[0]
 
     def env_albedo(self, mu, rough):
-        """:func:`ggx_env_albedo_table` of the lobe's ``F0`` looked up (bilinear) at ``μ_o``, ``r``."""
-        if self._env_albedo is None:
-            t = ggx_env_albedo_table(round(self.f0, 6))
-            self._env_albedo = mi.Texture2f(mi.TensorXf(upload(t.ravel()), (t.shape[0], t.shape[1], 1)),
-                                            filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
-        uv = mi.Point2f(dr.clip(mu, 0.0, 1.0), dr.clip(rough, 0.0, 1.0))
-        return self._env_albedo.eval(uv)[0]
+        """:func:`ggx_env_albedo_table` of the lobe's ``F0``, bilinear at ``μ_o``, ``r`` (clamped to
+        the texel centres at the edges): four gathers from a fixed table (:func:`npr_mi.jit.constant`,
+        which a frozen fit step receives as an input)."""
+        f0 = round(self.f0, 6)
+        table = constant(("ggx_env_albedo", f0), lambda: ggx_env_albedo_table(f0).ravel())
+        N = ENV_ALBEDO_SIZE
+        x = dr.clip(mu * N - 0.5, 0.0, N - 1.0)
+        y = dr.clip(rough * N - 0.5, 0.0, N - 1.0)
+        x0, y0 = dr.minimum(mi.UInt32(x), N - 2), dr.minimum(mi.UInt32(y), N - 2)
+        fx, fy = x - mi.Float(x0), y - mi.Float(y0)
+        i = y0 * N + x0
+        t00, t01 = dr.gather(mi.Float, table, i), dr.gather(mi.Float, table, i + 1)
+        t10, t11 = dr.gather(mi.Float, table, i + N), dr.gather(mi.Float, table, i + N + 1)
+        return (1.0 - fy) * ((1.0 - fx) * t00 + fx * t01) + fy * ((1.0 - fx) * t10 + fx * t11)
 
     def _lighting(self, p, n, active=True, wo=None):
         """The diffuse light ``D``, per shadowed direct light ``(l, E V, max(n·l, 0))``, and (with

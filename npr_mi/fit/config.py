@@ -215,7 +215,9 @@ class FitConfig:
     environment's radiance from the mirror direction, the occlusion the diffuse ambient sees;
     :func:`npr_mi.field.shading_model.ggx_env_albedo_table`).  A glossy surface under a uniform
     ambient sends back a grey, view-dependent share of it (3 % of teapot's radiance, twice its
-    sun's specular) that a model without it paints into the albedo.  Off in the frozen baselines."""
+    sun's specular) that a model without it paints into the albedo: with it the default's albedo
+    gained 0.25–2.0 dB with known lights on the glossy scenes (spot −0.1), at 1 % of the fit's
+    time.  Off in the frozen baselines."""
     light_grid_res: int = 128
     """Maximum resolution of the light-transmittance (shadow) grids."""
     shadow_refresh: int = 100
