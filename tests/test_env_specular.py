@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from npr_mi.field.grid import Field
-from npr_mi.field.sh import sh_basis, sh_count
+from npr_mi.field.sh import constant_radiance_coeffs, sh_basis, sh_count, sh_irradiance, sh_radiance
 from npr_mi.field.shading_model import ENV_ALBEDO_SIZE, ShadingModel, ggx_env_albedo_table, ggx_specular
 from npr_mi.fit.config import preset
 
@@ -131,3 +131,19 @@ def test_presets_and_fields_carry_the_switch():
     assert ShadingModel.from_field(f).env_specular
     f.meta = {"lights": [{"type": "constant", "radiance": [0.2] * 3}], "fit_config": {}}
     assert not ShadingModel.from_field(f).env_specular  # fields fitted before it shade as they did
+
+
+def test_sh_radiance_is_the_expansion_and_irradiance_its_convolution():
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(50, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    c = rng.normal(size=(sh_count(2), 3))
+    Y = np.stack(sh_basis(d, 2), -1)                      # (50, 9)
+    np.testing.assert_allclose(sh_radiance(c, d, 2), Y @ c, rtol=1e-10)
+    L = constant_radiance_coeffs((0.2, 0.3, 0.4), 2)
+    np.testing.assert_allclose(sh_radiance(L, d, 2), np.broadcast_to([0.2, 0.3, 0.4], (50, 3)), rtol=1e-6)
+    np.testing.assert_allclose(sh_irradiance(L, d, 2), math.pi * np.broadcast_to([0.2, 0.3, 0.4], (50, 3)), rtol=1e-6)
+    # the Dr.Jit path gives the numpy one
+    v = mi.Vector3f(*(mi.Float(d[:, k].astype(np.float32)) for k in range(3)))
+    got = sh_radiance([mi.Color3f(*(float(x) for x in row)) for row in c], v, 2)
+    np.testing.assert_allclose(np.stack([np.array(got[i]) for i in range(3)], -1), Y @ c, rtol=1e-4, atol=1e-5)

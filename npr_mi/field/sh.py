@@ -59,6 +59,20 @@ def band_of(k: int) -> int:
     return 0 if k == 0 else (1 if k < 4 else 2)
 
 
+def _sh_sum(coeffs, d, degree: int, band_weight):
+    """``Σ_k coeffs[k] w_{l(k)} Y_k(d)``: the SH expansion at directions ``d``, band ``l`` scaled by
+    ``band_weight[l]`` (numpy directions give (..., 3))."""
+    Y = sh_basis(d, degree)
+    if isinstance(d, np.ndarray):
+        Y = [y[..., None] for y in Y]
+        coeffs = [np.asarray(c, np.float64) for c in coeffs]
+    E = None
+    for k, yk in enumerate(Y):
+        t = coeffs[k] * (band_weight[band_of(k)] * yk)
+        E = t if E is None else E + t
+    return E
+
+
 def sh_irradiance(coeffs, n, degree: int):
     """Irradiance E(n) of an environment with radiance SH ``coeffs`` at normals ``n``.
 
@@ -73,15 +87,13 @@ def sh_irradiance(coeffs, n, degree: int):
     -------
     Irradiance, colour per normal ((..., 3) for numpy normals).  A constant radiance ``L`` gives ``E = π L``.
     """
-    Y = sh_basis(n, degree)
-    if isinstance(n, np.ndarray):
-        Y = [y[..., None] for y in Y]
-        coeffs = [np.asarray(c, np.float64) for c in coeffs]
-    E = None
-    for k, yk in enumerate(Y):
-        t = coeffs[k] * (_A_HAT[band_of(k)] * yk)
-        E = t if E is None else E + t
-    return E
+    return _sh_sum(coeffs, n, degree, _A_HAT)
+
+
+def sh_radiance(coeffs, d, degree: int):
+    """Radiance L(d) of an environment with radiance SH ``coeffs`` toward unit directions ``d``
+    (arguments and result as :func:`sh_irradiance`'s; a constant radiance ``L`` gives ``L``)."""
+    return _sh_sum(coeffs, d, degree, (1.0, 1.0, 1.0))
 
 
 def constant_radiance_coeffs(radiance, degree: int) -> np.ndarray:

@@ -44,7 +44,7 @@ from ..jit import aligned, constant, safe_normalize, upload
 from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
 from .grid import Field, cell_centers, grid_shape, ray_box
 from .normals import central_difference_normal, smoothed_normals
-from .sh import sh_basis, sh_count, sh_irradiance
+from .sh import sh_count, sh_irradiance, sh_radiance
 from .transport import ambient_transport, extend_inward, surface_shell
 
 #: Upper bound of the specular lobe times the cosine, ``f_s(n, l, ω_o) max(n·l, 0)``: near
@@ -424,12 +424,7 @@ class ShadingModel:
         if wo is not None:  # the ambient and the environment toward the mirror direction
             refl = mi.Color3f(amb)
             if self.unknown_lights:
-                r = 2.0 * dr.dot(n, wo) * n - wo
-                Y = sh_basis(r, self.sh_degree)
-                L = mi.Color3f(0.0)
-                for k in range(len(Y)):
-                    L += self._param_color("env", k) * Y[k]
-                refl += dr.fmax(L, 0.0)
+                refl += dr.fmax(sh_radiance(coeffs, 2.0 * dr.dot(n, wo) * n - wo, self.sh_degree), 0.0)
         if "ao" in self.shadow:  # the ambient and the environment, seen past the field
             A = self.shadow["ao"].eval(u_tr, active=active)[0]
             amb = amb * A
