@@ -374,7 +374,7 @@ class ShadingModel:
         i = y0 * N + x0
         t00, t01 = dr.gather(mi.Float, table, i), dr.gather(mi.Float, table, i + 1)
         t10, t11 = dr.gather(mi.Float, table, i + N), dr.gather(mi.Float, table, i + N + 1)
-        return (1.0 - fy) * ((1.0 - fx) * t00 + fx * t01) + fy * ((1.0 - fx) * t10 + fx * t11)
+        return dr.lerp(dr.lerp(t00, t01, fx), dr.lerp(t10, t11, fx), fy)
 
     def _lighting(self, p, n, active=True, wo=None):
         """The diffuse light ``D``, per shadowed direct light ``(l, E V, max(n·l, 0))``, and (with
