@@ -299,3 +299,54 @@ def test_albedo_shading_slope_value_and_gradient():
                                         mi.Float(sv["weight"]))
         dr.backward(b)
         assert float(b[0]) == 0.0 and np.all(np.array(dr.grad(T)) == 0.0)
+
+
+def test_colour_groups_memberships():
+    # red, yellow, green, cyan, blue, magenta, grey, black, a pale cream
+    rgb = np.array([[0.8, 0.1, 0.1], [0.7, 0.7, 0.1], [0.1, 0.8, 0.1], [0.1, 0.7, 0.7], [0.1, 0.1, 0.8],
+                    [0.7, 0.1, 0.7], [0.5, 0.5, 0.5], [0.0, 0.0, 0.0], [0.90, 0.86, 0.72]], np.float32)
+    a = np.array([np.array(g) for g in losses.colour_groups([mi.Float(rgb[:, k]) for k in range(3)])]).T
+    assert a.shape == (9, 1 + len(losses.HUE_CENTRES))
+    assert np.allclose(a.sum(1), 1.0, atol=1e-5) and np.all(a >= 0.0)
+    assert np.all(np.isfinite(a))
+    for i in range(6):  # each saturated primary and secondary mostly in its own hue group
+        assert np.argmax(a[i]) == 1 + i and a[i, 1 + i] > 0.7
+    assert a[6, 0] > 0.999 and a[7, 0] > 0.999  # grey and black: the grey group
+    assert a[8, 0] > 0.3  # a pale colour is partly grey
+    # white light scales all channels alike: the memberships do not change
+    b = np.array([np.array(g) for g in losses.colour_groups([mi.Float(0.3 * rgb[:, k]) for k in range(3)])]).T
+    assert np.allclose(a[:7], b[:7], atol=1e-5)
+
+
+def test_albedo_shading_slope_by_colour_ignores_parts_lit_unequally():
+    """A red part in the light, a blue part in the shade, each of one albedo: one slope over
+    both sees the red part's brighter albedo as following the light, the slope within colours
+    sees none.  Within one colour an albedo that follows the light is caught either way."""
+    rng = np.random.default_rng(3)
+    n = 4000
+    part = np.arange(n) < n // 2  # True: red, lit
+    shade = np.where(part, rng.uniform(0.8, 1.2, n), rng.uniform(0.2, 0.4, n)).astype(np.float32)
+    R = 20
+    idx = rng.choice(R ** 3, n, replace=False).astype(np.uint32)
+    w = mi.Float(np.ones(n, np.float32))
+
+    def slope(rgb, by_colour):
+        A = np.full((R, R, R, 3), 0.3, np.float32)
+        A.reshape(-1, 3)[idx] = rgb
+        T = mi.TensorXf(A)
+        dr.enable_grad(T)
+        b = losses.albedo_shading_slope(T, mi.UInt32(idx), mi.Float(shade), w, by_colour=by_colour)
+        dr.backward(b)
+        assert np.all(np.isfinite(np.array(dr.grad(T))))
+        return float(b[0])
+
+    red, blue = np.array([0.8, 0.15, 0.1], np.float32), np.array([0.1, 0.15, 0.4], np.float32)
+    parts = np.where(part[:, None], red, blue)
+    assert slope(parts, False) > 0.2  # β ≈ 0.5
+    assert slope(parts, True) < 1e-5
+    # within each part the albedo rises with the light: both see it
+    baked = parts * (0.7 + 0.3 * shade / np.where(part, 1.0, 0.3))[:, None]
+    assert slope(baked, True) > 0.01
+    # one colour: the grouped slope is the global one
+    one = red[None, :] * (0.6 + 0.4 * shade)[:, None]
+    assert slope(one, True) == pytest.approx(slope(one, False), rel=1e-3)

@@ -87,8 +87,9 @@ class LossWeights:
     diffuse light over the surface voxels (:func:`~npr_mi.fit.losses.albedo_shading_slope`).  An
     object's albedo does not depend on how brightly a part of it is lit; without this term the fit
     may explain the images with a sun too weak and an ambient too bright, compensated by a brighter
-    albedo on the lit side (fandisk: 15 dB albedo, sun 10° off).  Evaluated every ``tv_every``-th
-    step; with known lights the light is given and the term is not used."""
+    albedo on the lit side (fandisk: 15 dB albedo, sun 10° off).  Measured within colours
+    (:attr:`FitConfig.albedo_shading_by_colour`).  Evaluated every ``tv_every``-th step; with
+    known lights the light is given and the term is not used."""
     light_white: float = 0.2
     """Unknown lights: squared relative deviation from grey of the environment's and of the sun's
     RGB (:func:`~npr_mi.fit.losses.light_white_balance`); resolves the albedo–light colour ambiguity
@@ -248,6 +249,14 @@ class FitConfig:
     irradiances from the training pixels (a least-squares degree-1 irradiance fit on the visual
     hull's normals, see :func:`npr_mi.fit.params.estimate_lights`); ``fixed`` starts from a sun
     overhead and a grey environment."""
+    albedo_shading_by_colour: bool = True
+    """Unknown lights: measure ``weights.albedo_shading``'s slope within soft colour groups of the
+    albedo (grey and six hues, :func:`~npr_mi.fit.losses.colour_groups`), not over the whole
+    object: parts of different colours that a light happens to reach unequally keep their
+    brightness, and within one colour the albedo still may not follow the light.  With hidden
+    lights the held-out meshes' albedo gained 0.05–0.45 dB (cow 0.4 dB with two seeds), the tuning
+    scenes' moved by −0.07 to +0.14 dB; a single-colour object has one group and does not change.
+    Off in the frozen baselines (one slope over every surface voxel, as before)."""
     weights: LossWeights = dc_field(default_factory=LossWeights)
     """Loss weights (:class:`LossWeights`)."""
     tv_every: int = 4
@@ -420,7 +429,7 @@ _FIELD_TYPES = {
     "normal_filter_spread": float, "normal_filter_range": float, "lr_normal": float, "normal_opacity": float, "specular": bool, "fixed_f0": float, "env_specular": bool,
     "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool,
     "interreflection": bool, "transport_directions": int, "transport_res": int, "background": "floats",
-    "sh_degree": int, "fit_sun": bool, "light_init": str, "weights": dict, "tv_every": int, "plateau": float,
+    "sh_degree": int, "fit_sun": bool, "light_init": str, "albedo_shading_by_colour": bool, "weights": dict, "tv_every": int, "plateau": float,
     "plateau_window": int, "frozen": "strs",
 }
 
@@ -472,6 +481,7 @@ PRESET_TABLE = {
     "sh_degree":            (2,             2,                 2, 2, 2),
     "fit_sun":              (True,          True,              True, True, True),
     "light_init":           ("data",        "data",            "data", 'data', 'data'),
+    "albedo_shading_by_colour": (True,      True,              True, False, False),
     "tv_every":             (4,             4,                 4, 4, 1),
     "plateau":              (0.0,           0.0,               0.0, 0.0, 0.0),
     "plateau_window":       (40,            40,                40, 40, 40),

@@ -533,7 +533,8 @@ def _step_on_device(st: Stage, o, d, target, alpha, jitter, tv: bool) -> tuple:
                 sY = losses.luminance(model.diffuse_light(sf["p"], sf["n"]))
                 dr.eval(sY)
             reg.append((cfg.tv_every * w.albedo_shading)
-                       * losses.albedo_shading_slope(opt["albedo"], sf["index"], sY, sf["weight"]))
+                       * losses.albedo_shading_slope(opt["albedo"], sf["index"], sY, sf["weight"],
+                                                    by_colour=cfg.albedo_shading_by_colour))
     if st.normal_ref is not None:
         reg.append(w.normal_prior * losses.normal_prior(opt["normal"], st.normal_ref))
     if "env" in opt:  # unknown lights: the environment emits, directional light goes to the sun, grey

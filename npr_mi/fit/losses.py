@@ -38,7 +38,9 @@ per set of surface voxels (:func:`surface_voxels`):
 
 * :func:`albedo_shading_slope` — ``β²`` with ``β`` the weighted least-squares slope of the
   albedo's relative luminance ``ρ̂ = Y(ρ) / sg(mean Y(ρ))`` on the relative diffuse light
-  ``ŝ = Y(D) / mean Y(D)`` (``D`` gradient-stopped): albedo independent of shading;
+  ``ŝ = Y(D) / mean Y(D)`` (``D`` gradient-stopped): albedo independent of shading; with
+  ``by_colour``, both taken relative to the means of the voxel's soft colour groups
+  (:func:`colour_groups`), so that only the slope within a colour counts;
 
 and per sample of the march (back-propagated inside the fitting integrator, so it
 is a function of one sample):
@@ -313,8 +315,45 @@ def surface_voxels(sigma: np.ndarray, blur: float, sigma_sat: float, min_weight:
             "weight": (ww / ww.mean()).astype(np.float32) if len(ww) else np.zeros(0, np.float32)}
 
 
+#: Hue centres (degrees) of the soft colour groups of :func:`albedo_shading_slope`.
+HUE_CENTRES = (0.0, 60.0, 120.0, 180.0, 240.0, 300.0)
+#: Chroma (:func:`chroma_hue`) below which an albedo counts as grey in :func:`albedo_shading_slope`.
+GREY_CHROMA = 0.08
+#: Concentration ``κ`` of the hue memberships ``∝ exp(κ cos(h − h_k))`` (60° apart: e^{−κ/2} for the neighbours).
+HUE_KAPPA = 8.0
+
+
+def chroma_hue(rgb):
+    """Chroma ``ρ`` and hue (radians) of linear RGB in the plane orthogonal to grey.
+
+    ``ρ = |(2r − g − b)/2, √3 (g − b)/2| / (r + g + b)``: 0 for grey, 1 for a primary; the
+    hue is 0 at red, 2π/3 at green, 4π/3 at blue.  Shading by white light scales ``r, g, b``
+    alike and changes neither.
+    """
+    r, g, b = rgb
+    u = r - 0.5 * (g + b)
+    v = (0.5 * math.sqrt(3.0)) * (g - b)
+    s = dr.fmax(r + g + b, 1e-6)
+    return dr.sqrt(dr.fmax(u * u + v * v, 0.0)) / s, dr.atan2(v, u)
+
+
+def colour_groups(rgb) -> list:
+    """Soft memberships of albedos ``rgb`` (three arrays) in colour groups: a list of arrays, one
+    per group, that sum to 1 for each albedo.  The first group is grey, with membership
+    ``g = exp(−(ρ/GREY_CHROMA)²)``; the rest, ``1 − g``, is shared among one group per
+    :data:`HUE_CENTRES` in proportion to ``exp(κ (cos(h − h_k) − 1))``, ``κ`` =
+    :data:`HUE_KAPPA` (``ρ``, ``h``: :func:`chroma_hue`)."""
+    rho, h = chroma_hue(rgb)
+    grey = dr.exp(-dr.square(rho * (1.0 / GREY_CHROMA)))
+    e = [dr.exp(HUE_KAPPA * (dr.cos(h - math.radians(c)) - 1.0)) for c in HUE_CENTRES]
+    tot = e[0]
+    for x in e[1:]:
+        tot = tot + x
+    return [grey] + [(1.0 - grey) * x / tot for x in e]
+
+
 def albedo_shading_slope(albedo: mi.TensorXf, index: mi.UInt32, shading: mi.Float,
-                         weight: mi.Float) -> mi.Float:
+                         weight: mi.Float, by_colour: bool = False) -> mi.Float:
     """``β²``: the squared weighted least-squares slope of relative albedo luminance on relative shading.
 
     Parameters
@@ -327,18 +366,33 @@ def albedo_shading_slope(albedo: mi.TensorXf, index: mi.UInt32, shading: mi.Floa
         Luminance of the diffuse light ``D`` at each voxel (treated as a constant).
     weight : mi.Float
         Non-negative voxel weights.
+    by_colour : bool
+        Measure the slope within colour groups (:func:`colour_groups` of the albedo, held
+        constant): each voxel's albedo and shading are taken relative to the means of its
+        groups, so that parts of different colours that happen to be lit differently (a red
+        sphere in the light, a blue bar in the shade) are not pulled to one brightness.  Within a
+        colour the albedo still may not follow the light.
 
     Returns 0 when the shading does not vary (no slope to measure).
     """
     if len(albedo.shape) != 4 or albedo.shape[3] != 3:
         raise ValueError(f"albedo: expected a (Z, Y, X, 3) tensor, got shape {tuple(albedo.shape)}")
-    y = luminance([dr.gather(mi.Float, albedo.array, index * 3 + c) for c in range(3)])
+    rgb = [dr.gather(mi.Float, albedo.array, index * 3 + c) for c in range(3)]
+    y = luminance(rgb)
     s = dr.detach(shading)
     W = dr.fmax(dr.sum(weight), 1e-12)
-    m_y = dr.detach(dr.sum(weight * y) / W)
     m_s = dr.sum(weight * s) / W
-    s_hat = (s - m_s) / dr.fmax(m_s, 1e-12)  # centred even where no light reaches (m_s = 0)
+    if by_colour:
+        groups = colour_groups([dr.detach(c) for c in rgb])
+        s_ref, y_ref = mi.Float(0.0), mi.Float(0.0)
+        for a in groups:
+            Wk = dr.fmax(dr.sum(weight * a), 1e-12)
+            s_ref += a * (dr.sum(weight * a * s) / Wk)
+            y_ref += a * dr.detach(dr.sum(weight * a * y) / Wk)
+    else:
+        s_ref, y_ref = m_s, dr.detach(dr.sum(weight * y) / W)
+    s_hat = (s - s_ref) / dr.fmax(m_s, 1e-12)  # centred even where no light reaches (m_s = 0)
     var = dr.sum(weight * s_hat * s_hat) / W
-    cov = dr.sum(weight * (y / dr.fmax(m_y, 1e-6)) * s_hat) / W
+    cov = dr.sum(weight * (y / dr.fmax(y_ref, 1e-6)) * s_hat) / W
     beta = dr.select(var > 1e-8, cov / dr.fmax(var, 1e-8), 0.0)
     return dr.square(beta)
