@@ -317,9 +317,10 @@ def surface_voxels(sigma: np.ndarray, blur: float, sigma_sat: float, min_weight:
 
 #: Hue centres (degrees) of the soft colour groups of :func:`albedo_shading_slope`.
 HUE_CENTRES = (0.0, 60.0, 120.0, 180.0, 240.0, 300.0)
-#: Chroma (:func:`chroma_hue`) below which an albedo counts as grey in :func:`albedo_shading_slope`.
+#: Chroma scale (:func:`chroma_hue`) of the grey group's membership ``exp(−(ρ/GREY_CHROMA)²)``.
 GREY_CHROMA = 0.08
-#: Concentration ``κ`` of the hue memberships ``∝ exp(κ cos(h − h_k))`` (60° apart: e^{−κ/2} for the neighbours).
+#: Concentration ``κ`` of the hue memberships ``∝ exp(κ cos(h − h_k))``: a neighbour 60° away
+#: gets ``e^{−κ/2}`` of the own group's share.
 HUE_KAPPA = 8.0
 
 
