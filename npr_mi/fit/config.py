@@ -255,7 +255,8 @@ class FitConfig:
     object: parts of different colours that a light happens to reach unequally keep their
     brightness, and within one colour the albedo still may not follow the light.  With hidden
     lights the held-out meshes' albedo gained 0.05–0.45 dB (cow 0.4 dB with two seeds), the tuning
-    scenes' moved by −0.07 to +0.14 dB; a single-colour object has one group and does not change.
+    scenes' moved by −0.24 to +0.14 dB over two seeds; a single-colour object has one group (fandisk
+    22.48 → 22.24 dB, within the spread of runs).
     Off in the frozen baselines (one slope over every surface voxel, as before)."""
     weights: LossWeights = dc_field(default_factory=LossWeights)
     """Loss weights (:class:`LossWeights`)."""

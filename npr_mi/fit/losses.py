@@ -347,9 +347,7 @@ def colour_groups(rgb) -> list:
     rho, h = chroma_hue(rgb)
     grey = dr.exp(-dr.square(rho * (1.0 / GREY_CHROMA)))
     e = [dr.exp(HUE_KAPPA * (dr.cos(h - math.radians(c)) - 1.0)) for c in HUE_CENTRES]
-    tot = e[0]
-    for x in e[1:]:
-        tot = tot + x
+    tot = sum(e[1:], e[0])
     return [grey] + [(1.0 - grey) * x / tot for x in e]
 
 
@@ -383,15 +381,14 @@ def albedo_shading_slope(albedo: mi.TensorXf, index: mi.UInt32, shading: mi.Floa
     s = dr.detach(shading)
     W = dr.fmax(dr.sum(weight), 1e-12)
     m_s = dr.sum(weight * s) / W
-    if by_colour:
-        groups = colour_groups([dr.detach(c) for c in rgb])
-        s_ref, y_ref = mi.Float(0.0), mi.Float(0.0)
-        for a in groups:
-            Wk = dr.fmax(dr.sum(weight * a), 1e-12)
-            s_ref += a * (dr.sum(weight * a * s) / Wk)
-            y_ref += a * dr.detach(dr.sum(weight * a * y) / Wk)
-    else:
-        s_ref, y_ref = m_s, dr.detach(dr.sum(weight * y) / W)
+    # each voxel's references: the means of its groups, mixed by its memberships (one group of
+    # every voxel without by_colour: the object's means)
+    groups = colour_groups([dr.detach(c) for c in rgb]) if by_colour else [mi.Float(1.0)]
+    s_ref, y_ref = mi.Float(0.0), mi.Float(0.0)
+    for a in groups:
+        Wk = dr.fmax(dr.sum(weight * a), 1e-12)
+        s_ref += a * (dr.sum(weight * a * s) / Wk)
+        y_ref += a * dr.detach(dr.sum(weight * a * y) / Wk)
     s_hat = (s - s_ref) / dr.fmax(m_s, 1e-12)  # centred even where no light reaches (m_s = 0)
     var = dr.sum(weight * s_hat * s_hat) / W
     cov = dr.sum(weight * (y / dr.fmax(y_ref, 1e-6)) * s_hat) / W
