@@ -47,17 +47,28 @@ KEYS = ("psnr", "psnr_fg", "albedo_psnr", "normal_mae_deg", "mask_iou")
 MODES = ("known", "hidden")
 
 
-def _sun_angle(meta: dict, lights_file: Path) -> float | None:
-    """Degrees between the fitted sun and the dataset's first directional light (None if either is missing)."""
+def _sun_error(field, lights_file: Path) -> tuple:
+    """Degrees between the fitted sun and the dataset's first directional or point light as seen
+    from the box's centre, and for a point light the ratio of the fitted light's distance from
+    that centre to the true one's (None for a fitted sun at infinity); None where either is missing."""
+    meta = field.meta
     if "sun_dir" not in meta or not lights_file.is_file():
-        return None
+        return None, None
+    c = 0.5 * (np.asarray(field.bbox_min, np.float64) + np.asarray(field.bbox_max, np.float64))
+    s = np.asarray(meta["sun_dir"], np.float64)
     for L in json.loads(lights_file.read_text()):
-        if isinstance(L, dict) and L.get("type") == "directional":
-            toward = -np.asarray(L["direction"], np.float64)
-            s = np.asarray(meta["sun_dir"], np.float64)
-            c = float(toward @ s / (np.linalg.norm(toward) * np.linalg.norm(s) + 1e-30))
-            return math.degrees(math.acos(max(-1.0, min(1.0, c))))
-    return None
+        if not isinstance(L, dict) or L.get("type") not in ("directional", "point"):
+            continue
+        if L["type"] == "directional":
+            toward, ratio = -np.asarray(L["direction"], np.float64), None
+        else:
+            toward = np.asarray(L["position"], np.float64) - c
+            fitted = meta.get("sun_light") or {}
+            ratio = (float(np.linalg.norm(np.asarray(fitted["position"]) - c) / np.linalg.norm(toward))
+                     if fitted.get("type") == "point" else None)
+        cos = float(toward @ s / (np.linalg.norm(toward) * np.linalg.norm(s) + 1e-30))
+        return math.degrees(math.acos(max(-1.0, min(1.0, cos)))), ratio
+    return None, None
 
 
 def run_scene(scene: str, args) -> dict:
@@ -92,7 +103,9 @@ def run_scene(scene: str, args) -> dict:
             row[lights] = {k: rep[k] for k in KEYS}
         row["sun_dir"] = field.meta.get("sun_dir")
         row["sun_E"] = field.meta.get("sun_E")
-        row["sun_angle_deg"] = _sun_angle(field.meta, ds / "lights.json")
+        row["sun_near"] = field.meta.get("sun_near")
+        row["sun_light"] = field.meta.get("sun_light")
+        row["sun_angle_deg"], row["sun_distance_ratio"] = _sun_error(field, ds / "lights.json")
         rows[mode] = row
         f = row["fitted"]
         d = row["dataset"] or {**f, "psnr": float("nan")}  # albedo, normals and IoU do not depend on the lights

@@ -18,6 +18,8 @@ Writes, next to this file:
   ``rocker-arm.xml`` through a ``mesh_attribute`` texture;
 * ``bricks.xml``, ``truss.xml`` and their meshes in ``assemblies/`` — the procedural multi-part
   scenes of ``assemblies.py`` (small parts, thin bars, gaps of 1-3 voxels of a 256³ grid);
+* ``cow-point.xml``, ``teapot-point.xml``, ``rocker-arm-point.xml`` — those three scenes with
+  their sun replaced by a point light (:func:`point_xml`), held out too;
 * ``cow-sky.xml``, ``teapot-sky.xml``, ``rocker-arm-sky.xml`` — those three scenes lit by
   ``sky.exr`` alone (:func:`sky_xml`), held out of tuning like them;
 * ``placed/<scene>_<placement>.xml`` — every scene of :data:`PLACED_SCENES` moved to the
@@ -286,6 +288,43 @@ def sky_xml(scene_xml) -> str:
                              f"sky.exr alone (its sun and constant ambient removed).")
 
 
+# -------------------------------------------------------------- point-lit variants ---
+#: The held-out scenes also written with their sun replaced by a point light (``<scene>-point.xml``).
+POINT_SCENES = COLOURED_MESHES
+
+#: The point light of those variants: at this distance from the origin, toward where the sun
+#: came from, with this intensity (primitives.xml's light stands 5.2 away at intensity 30).
+POINT_DISTANCE = 5.0
+POINT_INTENSITY = 30.0
+
+
+def point_xml(scene_xml) -> str:
+    """The text of scene ``scene_xml`` with its directional emitter replaced by a ``point``
+    emitter :data:`POINT_DISTANCE` from the origin in the direction the sun came from, of
+    :data:`POINT_INTENSITY`; the other emitters stay.  Its light falls off across the object
+    (by about (5 ± 1)² / 5²) and reaches each point from its own direction."""
+    import xml.etree.ElementTree as ET
+
+    scene_xml = Path(scene_xml)
+    tree = _read_scene(scene_xml)
+    root = tree.getroot()
+    suns = [el for el in root if el.tag == "emitter" and el.get("type") == "directional"]
+    if len(suns) != 1:
+        raise ValueError(f"{scene_xml}: expected one directional emitter, found {len(suns)}")
+    sun = suns[0]
+    travel = np.array([float(v) for v in sun.find("vector[@name='direction']").get("value").split(",")])
+    pos = -travel / np.linalg.norm(travel) * POINT_DISTANCE
+    point = ET.Element("emitter", type="point")
+    ET.SubElement(point, "point", name="position", value=_vec(pos))
+    ET.SubElement(point, "rgb", name="intensity", value=", ".join([f"{POINT_INTENSITY:g}"] * 3))
+    i = list(root).index(sun)
+    root[i] = point
+    if i > 0 and root[i - 1].tag is ET.Comment:  # the sun's own comment
+        root[i - 1].text = f" key light: a point light {POINT_DISTANCE:g} away, where the sun came from "
+    return _scene_text(tree, f"Made by scenes/generate.py from {scene_xml.name}: its sun replaced by a point "
+                             f"light (the constant ambient kept).")
+
+
 def write_placements(names=PLACED_SCENES) -> list[Path]:
     """Write ``placed/<scene>_<placement>.xml`` for every scene of ``names`` (Mitsuba finds their boxes)."""
     import mitsuba as mi
@@ -326,10 +365,13 @@ def main() -> None:
         assemblies.write(name, write_obj)
     for name in SKY_SCENES:
         (HERE / f"{name}-sky.xml").write_text(sky_xml(HERE / f"{name}.xml"))
+    for name in POINT_SCENES:
+        (HERE / f"{name}-point.xml").write_text(point_xml(HERE / f"{name}.xml"))
     placed = write_placements()
     print(f"wrote torus.obj, sphere.obj, sky.exr, {', '.join(n + '.ply' for n in COLOURED_MESHES)}, "
           f"{', '.join(n + '.xml' for n in ASSEMBLIES)} with assemblies/, "
-          f"{', '.join(n + '-sky.xml' for n in SKY_SCENES)} and {len(placed)} scenes in placed/")
+          f"{', '.join(n + '-sky.xml' for n in SKY_SCENES)}, {', '.join(n + '-point.xml' for n in POINT_SCENES)} "
+          f"and {len(placed)} scenes in placed/")
 
 
 if __name__ == "__main__":

@@ -206,3 +206,26 @@ def test_sky_variant_is_the_same_object_lit_by_the_sky_alone(gen, name):
     np.testing.assert_array_equal(np.array(sky.bbox().min), np.array(base.bbox().min))
     np.testing.assert_array_equal(np.array(sky.bbox().max), np.array(base.bbox().max))
     assert [s.id() for s in sky.shapes()] == [s.id() for s in base.shapes()]
+
+
+@pytest.mark.parametrize("name", COLOURED)
+def test_point_variant_moves_the_sun_to_a_point_light(gen, name):
+    from npr_mi.data.lights import scene_lights
+
+    path = SCENES / f"{name}-point.xml"
+    assert path.read_text() == gen.point_xml(SCENES / f"{name}.xml")
+    lit, base = load_scene(path, spp=1, res=8), load_scene(SCENES / f"{name}.xml", spp=1, res=8)
+    got, was = scene_lights(lit), scene_lights(base)
+    assert sorted(l["type"] for l in got) == ["constant", "point"]
+    assert sorted(l["type"] for l in was) == ["constant", "directional"]
+    point = next(l for l in got if l["type"] == "point")
+    sun = next(l for l in was if l["type"] == "directional")
+    pos = np.asarray(point["position"])
+    assert np.linalg.norm(pos) == pytest.approx(gen.POINT_DISTANCE, rel=1e-5)
+    np.testing.assert_allclose(pos / np.linalg.norm(pos), -np.asarray(sun["direction"]) / np.linalg.norm(sun["direction"]),
+                               atol=1e-5)  # where the sun came from
+    np.testing.assert_allclose(point["intensity"], gen.POINT_INTENSITY)
+    np.testing.assert_array_equal(np.array(lit.bbox().min), np.array(base.bbox().min))
+    assert [s.id() for s in lit.shapes()] == [s.id() for s in base.shapes()]
+    with pytest.raises(ValueError, match="expected one directional emitter"):
+        gen.point_xml(SCENES / "bunny.xml")

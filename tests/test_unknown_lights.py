@@ -19,9 +19,9 @@ from npr_mi.fit import losses
 from npr_mi.fit.config import preset
 from npr_mi.fit.params import estimate_lights
 from npr_mi.fit.hull import hull_density, visual_hull
-from npr_mi.shading.lights import fitted_light
+from npr_mi.shading.lights import SUN_NEAR_MAX, fitted_light
 
-from helpers import sphere_dataset
+from helpers import sphere_dataset, sphere_scene_xml
 
 #: The sun of helpers.sphere_scene_xml (the direction its light travels) and its irradiance.
 SUN_TRAVEL = np.array([-0.4, -0.8, -0.45])
@@ -215,8 +215,17 @@ def test_hidden_light_fit_saves_finite_lights(hidden):
     _, out, _ = hidden
     m = load_field(out).meta
     assert m["lights"] == []
-    env, sun_dir, sun_E = (np.asarray(m[k]) for k in ("env", "sun_dir", "sun_E"))
-    assert env.shape == (27,) and sun_dir.shape == (3,) and sun_E.shape == (3,)
+    env, sun_dir, sun_E, near = (np.asarray(m[k]) for k in ("env", "sun_dir", "sun_E", "sun_near"))
+    assert env.shape == (27,) and sun_dir.shape == (3,) and sun_E.shape == (3,) and near.shape == (1,)
+    assert 0.0 <= near[0] <= SUN_NEAR_MAX and m["sun_light"]["type"] in ("directional", "point")
+    from npr_mi.field.shading_model import ShadingModel
+
+    model = ShadingModel.from_field(load_field(out))  # what eval --light fitted shades with
+    assert model.sun_distance and "sun_near" in model.needed_params()
+    got = model.sun_light()
+    assert got["type"] == m["sun_light"]["type"]
+    for k in set(got) - {"type"}:
+        np.testing.assert_allclose(got[k], m["sun_light"][k], rtol=1e-5)
     assert np.all(np.isfinite(env)) and np.all(np.isfinite(sun_dir)) and np.all(np.isfinite(sun_E))
     assert np.linalg.norm(sun_dir) == pytest.approx(1.0, abs=1e-4) and np.all(sun_E >= 0)
     toward = -SUN_TRAVEL / np.linalg.norm(SUN_TRAVEL)
@@ -262,14 +271,28 @@ def test_eval_verb_light_fitted(hidden, tmp_path, capsys):
 
 def test_render_light_fitted_uses_the_fitted_sun(hidden, tmp_path):
     _, out, _ = hidden
-    sun = np.asarray(load_field(out).meta["sun_dir"], np.float64)
+    field = load_field(out)
+    sun = np.asarray(field.meta["sun_dir"], np.float64)
+    sun /= np.linalg.norm(sun)
+    saved = field.meta["sun_light"]  # the fit's sun: directional, or a point light that came near
     d = tmp_path / "r"
     assert main(["--quiet", "render", str(out), "--style", "gooch", "--light", "fitted", "--views", "orbit:1",
                  "--res", "24", "--out", str(d)]) == 0
     spec = json.loads((d / "render.json").read_text())["light"]
-    assert spec.startswith("dir:")
-    travel = np.array([float(x) for x in spec[4:].split(",")])
-    np.testing.assert_allclose(travel, -sun / np.linalg.norm(sun), atol=1e-6)
+    kind, vec = spec.split(":")
+    vec = np.array([float(x) for x in vec.split(",")])
+    if saved["type"] == "directional":
+        assert kind == "dir"
+        np.testing.assert_allclose(vec, -sun, atol=1e-6)
+    else:  # at c + ω R / u, in the direction of the fitted sun from the box's centre
+        assert kind == "point"
+        np.testing.assert_allclose(vec, saved["position"], rtol=1e-6)
+        c = 0.5 * (field.bbox_min + field.bbox_max)
+        toward = (vec - c) / np.linalg.norm(vec - c)
+        np.testing.assert_allclose(toward, sun, atol=1e-5)
+        u = field.meta["sun_near"][0]
+        assert np.linalg.norm(vec - c) == pytest.approx(0.5 * np.linalg.norm(field.bbox_max - field.bbox_min) / u,
+                                                        rel=1e-5)
     # a different light gives a different picture
     d2 = tmp_path / "h"
     assert main(["--quiet", "render", str(out), "--style", "gooch", "--views", "orbit:1", "--res", "24",
@@ -308,3 +331,114 @@ def test_env_gradient_weight_reaches_the_fit(hidden, tmp_path):
     held_b1, held_b2 = _band_energy(held)
     assert preset("fast").weights.env_gradient == 0.0 and free_b1 > 1e-3
     assert held_b1 < 0.05 * free_b1 and np.isfinite(held_b2)
+
+
+# --- a fitted sun that may come near ------------------------------------------------
+def _near_sun_models(u: float, sigma=None):
+    """A model with a fitted sun of nearness ``u`` (no environment) and one with the dataset
+    light that sun stands for, over the same field."""
+    from npr_mi.field.grid import Field
+    from npr_mi.field.shading_model import ShadingModel
+    from npr_mi.shading.lights import sun_light_dict
+
+    lo, hi = np.array([-1.0, -0.6, -0.8]), np.array([1.2, 0.9, 0.7])
+    if sigma is None:
+        sigma = np.zeros((6, 8, 10), np.float32)
+    f = Field(lo, hi, sigma, albedo=np.full(sigma.shape + (3,), 0.5, np.float32))
+    w = np.array([0.3, 0.8, -0.5]) / np.linalg.norm([0.3, 0.8, -0.5])
+    E = np.array([2.0, 2.5, 3.0])
+    fitted = ShadingModel(f, [], fit_sun=True, sun_distance=True)
+    fitted.set_params({"env": mi.Float(np.zeros(27, np.float32)), "sun_dir": mi.Float(w.astype(np.float32)),
+                       "sun_E": mi.Float(E.astype(np.float32)), "sun_near": mi.Float([u])})
+    light = sun_light_dict(w, E, u, lo, hi)
+    return fitted, ShadingModel(f, [light]), light, (lo, hi, w, E)
+
+
+@pytest.mark.parametrize("u", [0.0, 0.3, 0.8])
+def test_near_sun_shades_as_the_light_it_stands_for(u):
+    fitted, known, light, (lo, hi, w, E) = _near_sun_models(u)
+    assert light["type"] == ("directional" if u == 0 else "point")
+    rng = np.random.default_rng(1)
+    P = rng.uniform(lo, hi, (200, 3))
+    N = rng.normal(size=(200, 3))
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    p = mi.Point3f(*(mi.Float(P[:, k].astype(np.float32)) for k in range(3)))
+    n = mi.Vector3f(*(mi.Float(N[:, k].astype(np.float32)) for k in range(3)))
+    a = np.array(dr.ravel(fitted.diffuse_light(p, n))).reshape(-1, 3)
+    b = np.array(dr.ravel(known.diffuse_light(p, n))).reshape(-1, 3)
+    np.testing.assert_allclose(a, b, rtol=2e-4, atol=1e-6)
+    # by hand: E (d / |L − p|)² max(n·l, 0) / π, the light at c + ω R / u
+    c, R = 0.5 * (lo + hi), 0.5 * np.linalg.norm(hi - lo)
+    if u > 0:
+        L = c + w * R / u
+        v = L - P
+        r = np.linalg.norm(v, axis=1, keepdims=True)
+        ref = E * (R / u) ** 2 / r ** 2 * np.maximum((N * v / r).sum(1, keepdims=True), 0) / math.pi
+        np.testing.assert_allclose(a, ref, rtol=2e-4, atol=1e-6)
+        assert np.ptp(a[:, 0] / np.maximum((N * v / r).sum(1), 1e-3)[:, None].ravel()) > 0  # varies over the box
+        assert light["intensity"] == pytest.approx(list(E * (R / u) ** 2))
+    # the saved light round-trips into the NPR light
+    meta = {"sun_dir": w.tolist(), "sun_E": E.tolist(), "sun_near": [u], "sun_light": light}
+    got = fitted_light(meta)
+    if u == 0:
+        assert got.kind == "directional" and got.vector == pytest.approx(tuple(-w))
+    else:
+        assert got.kind == "point" and got.vector == pytest.approx(tuple(light["position"]))
+
+
+def test_near_sun_shadows_and_gradients():
+    # a slab of density between the box's centre and the light: the near sun's shadow grid is
+    # the point light's; at u = 0 the gradient in u is finite and off-centre points feel it
+    sigma = np.zeros((6, 8, 10), np.float32)
+    sigma[:, 6:, :] = 60.0  # the top rows (+y), toward ω = (0.3, 0.8, −0.5)
+    fitted, known, light, _ = _near_sun_models(0.5, sigma)
+    fitted.refresh_shadows(16)
+    known.refresh_shadows(16)
+    a = np.array(fitted.shadow["sun"].tensor()).ravel()
+    b = np.array(known.shadow[0].tensor()).ravel()
+    assert a.min() < 0.1 and a.max() > 0.9  # the slab casts a shadow
+    np.testing.assert_allclose(a, b, atol=1e-4)
+    far, _, _, _ = _near_sun_models(0.0, sigma)
+    far.refresh_shadows(16)
+    assert np.abs(np.array(far.shadow["sun"].tensor()).ravel() - a).max() > 0.05  # the directions differ
+    # gradient in u at u = 0
+    u = mi.Float([0.0])
+    dr.enable_grad(u)
+    far.set_param("sun_near", u)
+    P = np.array([[0.9, -0.5, 0.6], [-0.8, 0.8, -0.7]])
+    p = mi.Point3f(*(mi.Float(P[:, k].astype(np.float32)) for k in range(3)))
+    n = mi.Vector3f(0.0, 1.0, 0.0)
+    D = far.diffuse_light(p, n)
+    dr.backward(dr.sum(D[0] * mi.Float([1.0, -1.0])))
+    g = float(dr.grad(u)[0])
+    assert math.isfinite(g) and abs(g) > 1e-3
+
+
+def test_hidden_fit_brings_a_point_light_near_and_the_weight_holds_a_sun_far(hidden, tmp_path):
+    """A sphere lit by a point light 2.5 from its centre: the hidden-light fit's sun comes near,
+    toward the light; on the sun-lit sphere a large ``weights.sun_near`` keeps the sun at infinity."""
+    from npr_mi.data import make_dataset
+
+    xml = sphere_scene_xml().replace(
+        '<emitter type="directional"><vector name="direction" value="-0.4, -0.8, -0.45"/>\n'
+        '        <rgb name="irradiance" value="3, 3, 3"/></emitter>',
+        '<emitter type="point"><point name="position" value="1.0, 2.0, 1.125"/>\n'
+        '        <rgb name="intensity" value="20, 20, 20"/></emitter>')
+    assert 'type="point"' in xml
+    (tmp_path / "point.xml").write_text(xml)
+    ds = make_dataset(tmp_path / "point.xml", tmp_path / "ds", DatasetConfig(views=16, test_views=2, res=64, spp=4),
+                      lines=False)
+    cfg = preset("fast", resolutions=(16, 32), iterations=(25, 25), batch_rays=2048)
+    out = tmp_path / "near.npz"
+    fit(ds, out, config=cfg, hide_lights=True)
+    m = load_field(out).meta
+    light = np.array([1.0, 2.0, 1.125])
+    assert m["sun_light"]["type"] == "point" and m["sun_near"][0] > 0.15  # the true nearness is 0.59 (50 steps reach ~0.25)
+    pos = np.asarray(m["sun_light"]["position"])
+    cos = pos @ light / (np.linalg.norm(pos) * np.linalg.norm(light))
+    assert cos > math.cos(math.radians(15)) and 0.5 < np.linalg.norm(pos) / np.linalg.norm(light) < 3.0
+    # the sun-lit sphere: the weight holds the sun far
+    held = tmp_path / "far.npz"
+    fit(hidden[0], held, config=cfg.replace(weights=dataclasses.replace(cfg.weights, sun_near=100.0)),
+        hide_lights=True)
+    assert load_field(held).meta["sun_near"][0] < 0.01

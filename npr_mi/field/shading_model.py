@@ -14,7 +14,9 @@ reads it (:mod:`npr_mi.field.march`; the ``field_fit`` integrator carries it alo
 the dataset's lights ``k`` (directional irradiance or point
 intensity / r², see :func:`normalize_lights`) shadowed by the transmittance ``V_k``
 toward the light (a grid, refreshed from the current σ); constant ambient radiance
-``L_a`` and an optional SH environment ``E_sh`` for unknown lights, both seen past the
+``L_a`` and, for unknown lights, an SH environment ``E_sh`` and a fitted sun (at infinity, or
+with :attr:`ShadingModel.sun_distance` a point light as near as its fitted nearness puts it,
+:meth:`ShadingModel.sun_light`), the environment and the ambient seen past the
 field with the cosine-weighted visibility ``A`` when :attr:`ShadingModel.ambient_occlusion` is
 set (else ``A = 1``); the light of one bounce off the field's own surface ``L_1`` when
 :attr:`ShadingModel.interreflection` is set (else 0; both grids of
@@ -41,7 +43,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..jit import aligned, constant, safe_normalize, upload
-from ..shading.lights import MODEL_LIGHT_TYPES, model_lights
+from ..shading.lights import MODEL_LIGHT_TYPES, SUN_NEAR_MAX, model_lights, sun_light_dict
 from .grid import Field, cell_centers, grid_shape, ray_box
 from .normals import central_difference_normal, smoothed_normals
 from .sh import sh_count, sh_irradiance, sh_radiance
@@ -55,6 +57,9 @@ SPEC_COS_MAX = 8.0
 
 #: Texels per side of :func:`ggx_env_albedo_table`.
 ENV_ALBEDO_SIZE = 32
+
+#: The light parameters of unknown lights (flat ``mi.Float`` vectors).
+LIGHT_PARAMS = ("env", "sun_dir", "sun_E", "sun_near")
 
 #: Field grids a model's parameters may bind (everything else is a light parameter).
 GRID_PARAMS = ("sigma", "albedo", "roughness", "normal", "band_sigma", "band_albedo", "band_normal")
@@ -182,12 +187,17 @@ class ShadingModel:
         Degree of the SH environment (unknown lights).
     fit_sun : bool
         With unknown lights, add one fitted directional light.
+    sun_distance : bool
+        With the fitted sun: let it come near, as a point light (parameter ``sun_near``,
+        ``u = R / d`` for a light at distance ``d`` from the box's centre, ``R`` half the box's
+        diagonal; 0 is a sun at infinity, see :meth:`sun_light`).
     background : (3,) floats
         Radiance behind the volume.
     """
 
     def __init__(self, field: Field, lights=(), specular: bool = False, f0: float = 0.04,
-                 sh_degree: int = 2, fit_sun: bool = True, background=(1.0, 1.0, 1.0)):
+                 sh_degree: int = 2, fit_sun: bool = True, background=(1.0, 1.0, 1.0),
+                 sun_distance: bool = False):
         if not isinstance(field, Field):
             raise ValueError(f"field: expected a Field, got {type(field).__name__}")
         self.field = field
@@ -198,6 +208,7 @@ class ShadingModel:
         self.sh_degree = int(sh_degree)
         sh_count(self.sh_degree)
         self.fit_sun = bool(fit_sun) and self.unknown_lights
+        self.sun_distance = bool(sun_distance) and self.fit_sun
         self.background = tuple(float(b) for b in background)
         self.params: dict = {}
         self.shadow: dict = {}  # light index or 'sun' -> transmittance; 'ao', 'indirect' -> A, L_1 (mi.Texture3f)
@@ -231,7 +242,8 @@ class ShadingModel:
         bg = m.get("background", (1.0, 1.0, 1.0)) if background is None else background
         cfg = m.get("fit_config", {}) or {}
         model = cls(field, lights, specular=field.roughness is not None, f0=m.get("fixed_f0", 0.04),
-                    sh_degree=m.get("sh_degree", 2), fit_sun="sun_dir" in m, background=bg)
+                    sh_degree=m.get("sh_degree", 2), fit_sun="sun_dir" in m, background=bg,
+                    sun_distance="sun_near" in m)
         model.ambient_occlusion = bool(cfg.get("ambient_occlusion", False))
         model.interreflection = bool(cfg.get("interreflection", False))
         model.transport_directions = int(cfg.get("transport_directions", 32))
@@ -239,11 +251,11 @@ class ShadingModel:
         model.use_normal_grid = shades_with_normal_grid(field)
         model.normal_opacity = shading_normal_opacity(cfg)
         model.env_specular = bool(cfg.get("env_specular", False))
-        missing = [k for k in ("env", "sun_dir", "sun_E") if k in model.needed_params() and k not in m]
+        missing = [k for k in LIGHT_PARAMS if k in model.needed_params() and k not in m]
         if missing:
             raise ValueError("lights: the field has no fitted lights and none were given "
                              "(use a dataset with lights.json, or fit with the lights hidden)")
-        model.set_params({k: upload(m[k]) for k in ("env", "sun_dir", "sun_E")
+        model.set_params({k: upload(m[k]) for k in LIGHT_PARAMS
                           if k in m and k in model.needed_params()})
         model.refresh_shadows(int(cfg.get("light_grid_res", 64)))
         return model
@@ -271,7 +283,7 @@ class ShadingModel:
     def set_param(self, name: str, value, sanitized: bool = False) -> None:
         """Set parameter ``name``: a field grid (``mi.TensorXf`` ``(Z, Y, X, C)``, bound to the
         field, see :meth:`Field.bind` for ``sanitized``) or a light parameter (``mi.Float``
-        vector: ``env``, ``sun_dir``, ``sun_E``)."""
+        vector: ``env``, ``sun_dir``, ``sun_E``, ``sun_near``)."""
         self.params[name] = value
         if name in GRID_PARAMS:
             self.field.bind(name, value, sanitized=sanitized)
@@ -291,6 +303,8 @@ class ShadingModel:
             names.append("env")
             if self.fit_sun:
                 names += ["sun_dir", "sun_E"]
+            if self.sun_distance:
+                names.append("sun_near")
         return tuple(names)
 
     # --- lookups ------------------------------------------------------------
@@ -312,12 +326,39 @@ class ShadingModel:
         return mi.Color3f(dr.gather(mi.Float, v, idx), dr.gather(mi.Float, v, idx + 1),
                           dr.gather(mi.Float, v, idx + 2))
 
-    def _sun(self):
+    def _sun(self, p=None):
+        """The fitted sun's direction ``l`` and irradiance ``E`` at world points ``p`` (at the
+        box's centre, or everywhere for a sun at infinity, when ``p`` is None), see
+        :meth:`sun_light`."""
         d = self._param_color("sun_dir", 0)
-        l = mi.Vector3f(d[0], d[1], d[2])
-        l = l * dr.rsqrt(dr.fmax(dr.squared_norm(l), 1e-12))
+        w = mi.Vector3f(d[0], d[1], d[2])
+        w = w * dr.rsqrt(dr.fmax(dr.squared_norm(w), 1e-12))
         E = dr.fmax(self._param_color("sun_E", 0), 0.0)
-        return l, E
+        if not self.sun_distance or p is None:
+            return w, E
+        # u as set (the fit projects it onto [0, SUN_NEAR_MAX] after each step; a clamp here
+        # would stop its gradient at u = 0, where every fit starts)
+        u = dr.gather(mi.Float, self.params["sun_near"], mi.UInt32(0))
+        c = 0.5 * (self.bbox_min + self.bbox_max)
+        R = 0.5 * float(np.linalg.norm(self.bbox_max - self.bbox_min))
+        # (light − p) / d = ω − u (p − c) / R: finite at u = 0 (the sun), |v| ≥ 1 − u inside the box
+        v = w - (u / R) * (mi.Vector3f(p) - mi.Vector3f(c.tolist()))
+        r2 = dr.fmax(dr.squared_norm(v), (1.0 - SUN_NEAR_MAX) ** 2)
+        return v * dr.rsqrt(r2), E / r2
+
+    def sun_light(self) -> dict | None:
+        """The fitted sun as a dataset light dict: ``directional`` (``direction`` it travels,
+        ``irradiance``) at infinity, else ``point`` (``position`` ``c + ω R / u``,
+        ``intensity`` ``E (R / u)²``: irradiance ``E`` at the box's centre ``c``); None
+        without a fitted sun."""
+        if not self.fit_sun:
+            return None
+        w = np.array(self.params["sun_dir"], np.float64)[:3]
+        w = w / max(float(np.linalg.norm(w)), 1e-12)
+        E = np.maximum(np.array(self.params["sun_E"], np.float64)[:3], 0.0)
+        u = float(np.clip(np.array(self.params["sun_near"])[0], 0.0, SUN_NEAR_MAX)) \
+            if self.sun_distance else 0.0
+        return sun_light_dict(w, E, u, self.bbox_min, self.bbox_max)
 
     def sample(self, p, wo, active=True, normal=None, given=None):
         """σ, colour and normal of the samples at world points ``p`` seen from direction ``wo``.
@@ -403,7 +444,7 @@ class ShadingModel:
             coeffs = [self._param_color("env", k) for k in range(K)]
             env = dr.fmax(sh_irradiance(coeffs, n, self.sh_degree), 0.0)
             if self.fit_sun:
-                l, E = self._sun()
+                l, E = self._sun(p)
                 direct.append(("sun", l, E))
         u_sh = None
         if any(key in self.shadow for key, _, _ in direct) or "ao" in self.shadow or "indirect" in self.shadow:
@@ -472,8 +513,8 @@ class ShadingModel:
             p = mi.Point3f(*(mi.Float(aligned(c[:, k], np.float32)) for k in range(3)))
             step = float(np.min(self.field.voxel_size))  # the dense grid's voxels (shadows are coarse)
             for key in keys:
-                if key == "sun":
-                    l, _ = self._sun()
+                if key == "sun":  # a near sun lies outside the box: the march ends at the box
+                    l, _ = self._sun(p)
                     l = mi.Vector3f(dr.detach(l))
                     tmax = mi.Float(np.inf)
                 elif self.lights[key]["type"] == "directional":

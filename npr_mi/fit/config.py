@@ -90,6 +90,10 @@ class LossWeights:
     albedo on the lit side (fandisk: 15 dB albedo, sun 10° off).  Measured within colours
     (:attr:`FitConfig.albedo_shading_by_colour`).  Evaluated every ``tv_every``-th step; with
     known lights the light is given and the term is not used."""
+    sun_near: float = 0.0
+    """Unknown lights with :attr:`FitConfig.fit_sun_distance`: ``u²`` of the fitted sun's nearness
+    ``u`` (0 at infinity).  0 in every preset: 0.01 held spot's sun at ``u`` 0.011 (from 0.049) but
+    primitives' point light at 0.069 (from 0.416; albedo 26.22 dB for 28.79)."""
     light_white: float = 0.2
     """Unknown lights: squared relative deviation from grey of the environment's and of the sun's
     RGB (:func:`~npr_mi.fit.losses.light_white_balance`); resolves the albedo–light colour ambiguity
@@ -244,6 +248,16 @@ class FitConfig:
     """Degree of the spherical-harmonic environment fitted when lights are unknown."""
     fit_sun: bool = True
     """With unknown lights, also fit one directional light."""
+    fit_sun_distance: bool = True
+    """With the fitted sun: also fit its distance, so that it may become a point light near the
+    object (nearness ``u = R / d`` from 0, a sun at infinity, to
+    :data:`~npr_mi.shading.lights.SUN_NEAR_MAX`; ``R`` half the box's diagonal).  Each point is
+    lit and shadowed from its own direction toward the light; a fit saves the sun as the light it
+    is in ``meta["sun_light"]`` (``directional``, or ``point``).
+    Hidden lights, default preset: primitives' point light is found at 0.81 of its distance and
+    its albedo goes 25.70 → 28.79 dB (25.61 → 28.79 with a second seed), the held-out point-lit meshes gain 0.43–0.96 dB;
+    a sun stays at or near infinity (``u`` ≤ 0.05), teapot losing 0.24–0.29 dB by its drift.
+    Off in the frozen baselines."""
     light_init: str = "data"
     """Stage-0 lights of an unknown-light fit: ``data`` estimates the sun direction and the
     irradiances from the training pixels (a least-squares degree-1 irradiance fit on the visual
@@ -430,7 +444,7 @@ _FIELD_TYPES = {
     "normal_filter_spread": float, "normal_filter_range": float, "lr_normal": float, "normal_opacity": float, "specular": bool, "fixed_f0": float, "env_specular": bool,
     "light_grid_res": int, "shadow_refresh": int, "ambient_occlusion": bool,
     "interreflection": bool, "transport_directions": int, "transport_res": int, "background": "floats",
-    "sh_degree": int, "fit_sun": bool, "light_init": str, "albedo_shading_by_colour": bool, "weights": dict, "tv_every": int, "plateau": float,
+    "sh_degree": int, "fit_sun": bool, "fit_sun_distance": bool, "light_init": str, "albedo_shading_by_colour": bool, "weights": dict, "tv_every": int, "plateau": float,
     "plateau_window": int, "frozen": "strs",
 }
 
@@ -481,6 +495,7 @@ PRESET_TABLE = {
     "background":           ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0)),
     "sh_degree":            (2,             2,                 2, 2, 2),
     "fit_sun":              (True,          True,              True, True, True),
+    "fit_sun_distance":     (True,          True,              True, False, False),
     "light_init":           ("data",        "data",            "data", 'data', 'data'),
     "albedo_shading_by_colour": (True,      True,              True, False, False),
     "tv_every":             (4,             4,                 4, 4, 1),
@@ -501,6 +516,7 @@ PRESET_TABLE = {
     "weights.env_gradient": (0.0,           0.0,               0.0, 0.02, 0.02),
     "weights.light_white":  (0.2,           0.2,               0.2, 0.2, 0.2),
     "weights.albedo_shading": (10.0,        10.0,              10.0, 0.0, 0.0),
+    "weights.sun_near":     (0.0,           0.0,               0.0, 0.0, 0.0),
 }
 
 #: The last three columns: ``fine``, the name of the default with the sparse surface band from before

@@ -73,6 +73,7 @@ from ..field.normals import normal_blur_voxels
 from ..field.occupancy import max_pool, rays_meeting_cells, sample_support
 from ..field.shading_model import ShadingModel, shading_normal_opacity
 from ..jit import Frozen, constants, local_scatter_reductions, order_by_count, upload as upload_array
+from ..shading.lights import SUN_NEAR_MAX
 from ..utils import grid_text, note, progress
 from . import losses
 from .checkpoint import checkpoint_path, load_checkpoint, remove_stale_temporaries, save_checkpoint
@@ -119,7 +120,7 @@ class FitResult:
 def _model_for(data: FitData, cfg: FitConfig, field: Field, specular: bool | None = None) -> ShadingModel:
     spec = cfg.specular and not data.diffuse_only if specular is None else specular
     m = ShadingModel(field, data.lights, specular=spec, f0=cfg.fixed_f0, sh_degree=cfg.sh_degree,
-                     fit_sun=cfg.fit_sun, background=cfg.background)
+                     fit_sun=cfg.fit_sun, background=cfg.background, sun_distance=cfg.fit_sun_distance)
     m.ambient_occlusion = bool(cfg.ambient_occlusion)
     m.interreflection = bool(cfg.interreflection)
     m.transport_directions = int(cfg.transport_directions)
@@ -192,7 +193,7 @@ class Stage:
 
 
 _LR = {"sigma": "lr_sigma", "albedo": "lr_albedo", "roughness": "lr_roughness", "env": "lr_light",
-       "sun_dir": "lr_light", "sun_E": "lr_light", "normal": "lr_normal", "band_sigma": "lr_band",
+       "sun_dir": "lr_light", "sun_E": "lr_light", "sun_near": "lr_light", "normal": "lr_normal", "band_sigma": "lr_band",
        "band_albedo": "lr_albedo", "band_normal": "lr_normal"}
 
 #: Band arrays that are layout, not parameters.
@@ -544,6 +545,8 @@ def _step_on_device(st: Stage, o, d, target, alpha, jitter, tv: bool) -> tuple:
             for wb, band in ((w.env_gradient, 1), (w.env_directional, 2)):
                 if wb > 0 and model.sh_degree >= band:
                     reg.append(wb * losses.env_directional(opt["env"], model.sh_degree, bands=(band,)))
+        if w.sun_near > 0 and "sun_near" in opt:  # a sun at infinity unless the images say otherwise
+            reg.append(w.sun_near * dr.sum(dr.square(opt["sun_near"])))
         if w.light_white > 0:
             sun_E = opt["sun_E"] if "sun_E" in opt else st.fixed.get("sun_E")
             reg.append(w.light_white * losses.light_white_balance(opt["env"], sun_E))
@@ -578,6 +581,8 @@ def _step_on_device(st: Stage, o, d, target, alpha, jitter, tv: bool) -> tuple:
         opt["normal"] = dr.clip(opt["normal"], -1.0, 1.0)
     if "sun_E" in opt:  # an irradiance; a unit sun direction (Adam's steps stay angular)
         opt["sun_E"] = dr.fmax(opt["sun_E"], 0.0)
+    if "sun_near" in opt:  # the sun's nearness R / d (0: at infinity)
+        opt["sun_near"] = dr.clip(opt["sun_near"], 0.0, SUN_NEAR_MAX)
     if "sun_dir" in opt:
         v = opt["sun_dir"]
         opt["sun_dir"] = v * dr.rsqrt(dr.fmax(dr.sum(v * v), 1e-12))

@@ -3,7 +3,7 @@ and the fitted :class:`~npr_mi.field.grid.Field` they become.
 
 Layout: grids ``(Z, Y, X, C)`` float32 — ``sigma`` (C = 1), ``albedo`` (3), ``roughness`` (1),
 ``normal`` (3, refinement stage only); light vectors (unknown lights only) ``env`` (3 per SH
-coefficient), ``sun_dir``, ``sun_E`` (3 each).
+coefficient), ``sun_dir``, ``sun_E`` (3 each), ``sun_near`` (1).
 """
 from __future__ import annotations
 
@@ -14,8 +14,10 @@ import numpy as np
 from ..field.grid import Field, as_shape, grid_shape
 from ..field.normals import filtered_normals, normal_blur_voxels, smoothed_normals
 from ..field.occupancy import build_occupancy
+from ..field.shading_model import LIGHT_PARAMS
 from ..field.sh import constant_radiance_coeffs
 from ..jit import upload as _upload
+from ..shading.lights import SUN_NEAR_MAX, sun_light_dict
 from .config import FitConfig
 from .data import FitData, jsonable
 from .hull import density_scale, hull_density, visual_hull
@@ -52,6 +54,8 @@ def initial_params(data: FitData, cfg: FitConfig, specular: bool, unknown_lights
                 est["sun_dir"] = np.array([0.3, 1.0, 0.4], np.float32)
                 est["sun_E"] = np.array([1.5, 1.5, 1.5], np.float32)
         p.update(est)
+        if cfg.fit_sun and cfg.fit_sun_distance:  # at infinity: a sun until the images say otherwise
+            p["sun_near"] = np.zeros(1, np.float32)
     return p
 
 
@@ -300,9 +304,13 @@ def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: 
         "sh_degree": int(cfg.sh_degree), "fit_stats": stats, "density_scale": float(ks),
         "fit_seconds": float(sum(s["seconds"] for s in stats)),
     }
-    for k in ("env", "sun_dir", "sun_E"):
+    for k in LIGHT_PARAMS:
         if k in params:
             meta[k] = np.asarray(params[k], np.float64).tolist()
+    if "sun_near" in params:  # the fitted sun as the light it is (directional, or a point nearby)
+        meta["sun_light"] = sun_light_dict(params["sun_dir"], np.maximum(params["sun_E"], 0.0),
+                                           float(np.clip(params["sun_near"][0], 0.0, SUN_NEAR_MAX)),
+                                           data.bbox_min, data.bbox_max)
     sigma = params["sigma"][..., 0]
     derived = "filtered" if cfg.normal_filter_passes > 0 else "smoothed"  # how normal_grid made it
     if "normal" in params:  # the grid the refinement stage shaded with (learned if lr_normal > 0)

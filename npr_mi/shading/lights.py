@@ -221,6 +221,45 @@ FITTED = "fitted"
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
+#: Largest nearness ``u = R / d`` of a fitted sun (``R`` half the box's diagonal, ``d`` the
+#: light's distance from the box's centre): the light stays outside the box's bounding sphere
+#: by a quarter of its radius, so its irradiance over the box varies at most ``(1 ± u)²``-fold.
+SUN_NEAR_MAX = 0.8
+
+
+def sun_light_dict(direction, irradiance, near, bbox_min, bbox_max) -> dict:
+    """A fitted sun as a dataset light dict (``lights.json`` conventions).
+
+    Parameters
+    ----------
+    direction : (3,) floats
+        Unit vector from the box's centre ``c`` toward the light, ``ω``.
+    irradiance : (3,) floats
+        RGB irradiance ``E`` the light gives at ``c`` (facing it).
+    near : float
+        Nearness ``u`` in ``[0, SUN_NEAR_MAX]``: 0 is a sun at infinity.
+    bbox_min, bbox_max : (3,) floats
+        The box ``R`` and ``c`` refer to.
+
+    Returns
+    -------
+    dict
+        ``{"type": "directional", "direction": −ω, "irradiance": E}`` for ``u = 0``, else
+        ``{"type": "point", "position": c + ω R / u, "intensity": E (R / u)²}``.
+    """
+    w = np.asarray(direction, np.float64).reshape(3)
+    w = w / max(float(np.linalg.norm(w)), 1e-12)
+    E = np.asarray(irradiance, np.float64).reshape(3)
+    u = float(near)
+    if not 0.0 <= u <= SUN_NEAR_MAX:
+        raise ValueError(f"near: expected a value in [0, {SUN_NEAR_MAX}], got {u}")
+    if u == 0.0:
+        return {"type": "directional", "direction": (-w).tolist(), "irradiance": E.tolist()}
+    lo, hi = np.asarray(bbox_min, np.float64), np.asarray(bbox_max, np.float64)
+    d = 0.5 * float(np.linalg.norm(hi - lo)) / u
+    return {"type": "point", "position": (0.5 * (lo + hi) + w * d).tolist(), "intensity": (E * d * d).tolist()}
+
+
 def has_fitted_lights(meta) -> bool:
     """Whether a field's ``meta`` holds lights estimated by the fit (an environment or a sun)."""
     meta = meta or {}
@@ -230,7 +269,8 @@ def has_fitted_lights(meta) -> bool:
 def fitted_light(meta) -> Light:
     """The NPR light of a field fitted with unknown lights, from its ``meta``.
 
-    The fitted sun (``sun_dir``, the unit vector toward it) as a directional light; a
+    The fitted sun as a point light where the fit brought it near (``sun_light``, see
+    :func:`sun_light_dict`), else (``sun_dir``, the unit vector toward it) as a directional light; a
     fit without a sun gives the brightest direction of its SH environment (the
     luminance of the degree-1 band, ``[Y_1-1, Y_10, Y_11] ∝ [y, z, x]``).
 
@@ -241,6 +281,11 @@ def fitted_light(meta) -> Light:
         (constant) environment.
     """
     meta = meta or {}
+    near = meta.get("sun_light")
+    if isinstance(near, dict) and near.get("type") == "point":  # a fitted sun that came near
+        pos = np.asarray(near.get("position", ()), np.float64).reshape(-1)
+        if pos.shape == (3,) and np.all(np.isfinite(pos)):
+            return Light("point", tuple(pos))
     if "sun_dir" in meta:
         d = np.asarray(meta["sun_dir"], np.float64).reshape(-1)
         if d.shape == (3,) and np.all(np.isfinite(d)) and np.linalg.norm(d) > 1e-12:

@@ -1,0 +1,52 @@
+<scene version="3.0.0">
+    <!-- Made by scenes/generate.py from rocker-arm.xml: its sun replaced by a point light (the constant ambient kept). -->
+    <!-- Rocker arm (INRIA, AIM@SHAPE, from the common-3d-test-models collection): a CAD part with
+         holes (genus > 0), held out of tuning; a rough principled material.
+         The mesh has no UVs: its albedo is a 3-D checker of four hues in vertex colours (rocker-arm.ply, made
+         by generate.py from rocker-arm.obj, normalised so its bounding box fits [-1, 1]^3, centred), read
+         through a mesh_attribute texture.  Lit as spot.xml. -->
+    <default name="spp" value="128" />
+    <default name="res" value="256" />
+    <integrator type="path">
+        <integer name="max_depth" value="3" />
+        <boolean name="hide_emitters" value="true" />
+    </integrator>
+    <!-- a preview camera (npr-mi datasets place their own cameras) -->
+    <sensor type="perspective">
+        <float name="fov" value="45" />
+        <string name="fov_axis" value="x" />
+        <transform name="to_world">
+            <lookat origin="3.2, 1.6, 2.4" target="0, 0, 0" up="0, 1, 0" />
+        </transform>
+        <sampler type="independent">
+            <integer name="sample_count" value="$spp" />
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$res" />
+            <integer name="height" value="$res" />
+            <string name="pixel_format" value="rgba" />
+            <rfilter type="box" />
+        </film>
+    </sensor>
+    <bsdf type="principled" id="rocker-arm_material">
+        <texture type="mesh_attribute" name="base_color">
+            <string name="name" value="vertex_color" />
+        </texture>
+        <float name="roughness" value="0.55" />
+        <float name="metallic" value="0.0" />
+        <float name="specular" value="0.5" />
+    </bsdf>
+    <shape type="ply" id="rocker-arm">
+        <string name="filename" value="rocker-arm.ply" />
+        <ref id="rocker-arm_material" />
+    </shape>
+    <!-- key light: a point light 5 away, where the sun came from -->
+    <emitter type="point">
+        <point name="position" value="2.23331, 3.72219, 2.48146" />
+        <rgb name="intensity" value="30, 30, 30" />
+    </emitter>
+    <!-- ambient -->
+    <emitter type="constant">
+        <rgb name="radiance" value="0.25, 0.25, 0.25" />
+    </emitter>
+</scene>
