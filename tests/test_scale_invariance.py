@@ -2,7 +2,8 @@
 
 Densities scale as 1/s (:mod:`npr_mi.field.units`); opacities, images, normals and silhouettes
 do not change.  The scaled scenes are built exactly (scaled camera positions, the same
-directional and constant lights), so the reference for every comparison is the canonical run.
+directional and constant lights, or a point light moved with the scene), so the reference for
+every comparison is the canonical run.
 """
 import mitsuba as mi
 import numpy as np
@@ -34,17 +35,25 @@ def _moved(cam: Camera, s: float, c) -> Camera:
     return Camera(m, cam.width, cam.height, cam.fov_x)
 
 
-def _scene(s: float, c):
-    """Two spheres of different albedo, scaled by ``s`` about the origin and moved to ``c``."""
+#: The point light of the point-lit copies (canonical placement): position and intensity.
+LAMP = ((1.2, 2.0, 1.4), 20.0)
+
+
+def _scene(s: float, c, point: bool = False):
+    """Two spheres of different albedo, scaled by ``s`` about the origin and moved to ``c``; lit
+    by ``LIGHTS``, or with ``point`` by the lamp ``LAMP`` (moved with them, intensity × s², so
+    the object receives the same light) and the same ambient."""
     c = np.asarray(c, np.float64)
     sph = lambda centre, r, rgb: {  # noqa: E731
         "type": "sphere", "center": (c + s * np.asarray(centre)).tolist(), "radius": s * r,
         "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": rgb}}}
+    key = ({"type": "point", "position": (c + s * np.asarray(LAMP[0])).tolist(),
+            "intensity": {"type": "rgb", "value": [LAMP[1] * s * s] * 3}} if point else
+           {"type": "directional", "direction": LIGHTS[0]["direction"],
+            "irradiance": {"type": "rgb", "value": LIGHTS[0]["irradiance"]}})
     return mi.load_dict({
         "type": "scene", "a": sph((-0.15, 0.0, 0.0), 0.6, [0.7, 0.4, 0.2]),
-        "b": sph((0.45, 0.35, 0.2), 0.3, [0.2, 0.5, 0.7]),
-        "sun": {"type": "directional", "direction": LIGHTS[0]["direction"],
-                "irradiance": {"type": "rgb", "value": LIGHTS[0]["irradiance"]}},
+        "b": sph((0.45, 0.35, 0.2), 0.3, [0.2, 0.5, 0.7]), "key": key,
         "amb": {"type": "constant", "radiance": {"type": "rgb", "value": LIGHTS[1]["radiance"]}},
         "integrator": {"type": "path", "max_depth": 2, "hide_emitters": True},
     })
@@ -60,12 +69,14 @@ def _render(scene, cams, spp=8):
     return np.stack(out)
 
 
-def _data(name: str, n_views=10, res=40):
+def _data(name: str, n_views=10, res=40, point: bool = False):
+    """The scene of placement ``name`` seen from moved cameras; with ``point`` lit by the lamp
+    and with the lights hidden (``lights`` empty)."""
     s, c = PLACEMENTS[name]
     cams = [_moved(k, s, c) for k in sphere_cameras(n_views, 4.0, FOV, res, seed=3)]
     lo = np.asarray(c) + s * np.full(3, -1.0)
     hi = np.asarray(c) + s * np.full(3, 1.0)
-    return FitData(cams, _render(_scene(s, c), cams), LIGHTS, lo, hi, diffuse_only=True)
+    return FitData(cams, _render(_scene(s, c, point), cams), [] if point else LIGHTS, lo, hi, diffuse_only=True)
 
 
 @pytest.fixture(scope="module")
@@ -208,3 +219,25 @@ def _look():
     from npr_mi.data.cameras import look_at
 
     return look_at((0.5, 0.4, 4.3))
+
+
+def test_moved_point_lit_scene_fits_the_same_near_sun():
+    # the fitted sun's nearness u = R / d is relative to the box: a moved, scaled copy of a
+    # point-lit scene finds the same u, direction and irradiance at the box's centre
+    cfg = preset("fast", resolutions=(16, 32), iterations=(30, 30), batch_rays=2048, light_grid_res=32,
+                 shadow_refresh=20)
+    got = {}
+    for name in ("canonical", "half"):
+        m = fit_field(_data(name, point=True), cfg, seed=0).field.meta
+        got[name] = {k: np.asarray(m[k], np.float64) for k in ("sun_near", "sun_dir", "sun_E")}
+        got[name]["light"] = m["sun_light"]
+    ref, f = got["canonical"], got["half"]
+    assert ref["sun_near"][0] > 0.1 and ref["light"]["type"] == "point"  # it did come near
+    assert abs(f["sun_near"][0] - ref["sun_near"][0]) < 0.015  # 0.545 against 0.541 here (true 0.64)
+    assert f["sun_dir"] @ ref["sun_dir"] > np.cos(np.radians(0.5))
+    np.testing.assert_allclose(f["sun_E"], ref["sun_E"], rtol=0.02)
+    s, c = PLACEMENTS["half"]
+    # the saved point light moves and scales with the scene (intensity × s²)
+    np.testing.assert_allclose(f["light"]["position"], np.asarray(c) + s * np.asarray(ref["light"]["position"]),
+                               atol=0.02 * s * np.linalg.norm(ref["light"]["position"]))
+    np.testing.assert_allclose(f["light"]["intensity"], s * s * np.asarray(ref["light"]["intensity"]), rtol=0.05)
