@@ -324,6 +324,11 @@ def _cmd_fit(args):
               bbox=args.bbox)
     for s in res.stats:
         print(stage_line(s))
+    from npr_mi.shading.lights import fitted_lights_text
+
+    lights = fitted_lights_text(res.field.meta)
+    if lights:
+        print(lights)
     print(f"wrote {out}")
     return 0
 

@@ -442,3 +442,32 @@ def test_hidden_fit_brings_a_point_light_near_and_the_weight_holds_a_sun_far(hid
     fit(hidden[0], held, config=cfg.replace(weights=dataclasses.replace(cfg.weights, sun_near=100.0)),
         hide_lights=True)
     assert load_field(held).meta["sun_near"][0] < 0.01
+
+
+def test_fitted_lights_text_names_the_light_found():
+    from npr_mi.field.sh import constant_radiance, constant_radiance_coeffs
+    from npr_mi.shading.lights import fitted_lights_text, sun_light_dict
+
+    env = constant_radiance_coeffs((0.2, 0.3, 0.4), 2).ravel()
+    np.testing.assert_allclose(constant_radiance(env), (0.2, 0.3, 0.4), rtol=1e-6)
+    far = {"sun_dir": [0.0, 2.0, 0.0], "sun_E": [3.0, 3.0, 3.0], "env": env.tolist()}
+    assert fitted_lights_text(far) == "fitted lights: sun toward (0, 1, 0), irradiance 3; ambient 0.3"
+    near = dict(far, sun_near=[0.5], sun_light=sun_light_dict([0, 1, 0], [3, 3, 3], 0.5, [-1] * 3, [1] * 3))
+    # R = √3, d = R / u = 2√3: at (0, 3.46, 0), intensity 3 d² = 36
+    assert fitted_lights_text(near) == "fitted lights: point light at (0, 3.46, 0), intensity 36; ambient 0.3"
+    assert fitted_lights_text({"lights": [{"type": "directional"}]}) is None  # known lights: nothing fitted
+
+
+def test_fit_verb_prints_the_fitted_lights(hidden, tmp_path, capsys):
+    ds = hidden[0]
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"resolutions": [16], "iterations": [10], "batch_rays": 1024}))
+    out = tmp_path / "f.npz"
+    assert main(["--quiet", "fit", str(ds), str(out), "--preset", "fast", "--hide-lights", "--config", str(cfg)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    from npr_mi.shading.lights import fitted_lights_text
+
+    text = fitted_lights_text(load_field(out).meta)
+    assert text.startswith("fitted lights: ") and text in lines and lines[-1] == f"wrote {out}"
+    assert main(["--quiet", "fit", str(ds), str(tmp_path / "k.npz"), "--preset", "fast", "--config", str(cfg)]) == 0
+    assert not any(l.startswith("fitted lights") for l in capsys.readouterr().out.splitlines())  # known lights

@@ -101,3 +101,9 @@ def constant_radiance_coeffs(radiance, degree: int) -> np.ndarray:
     c = np.zeros((sh_count(degree), 3), np.float32)
     c[0] = np.asarray(radiance, np.float32) / _C0
     return c
+
+
+def constant_radiance(coeffs) -> np.ndarray:
+    """RGB radiance of the constant band of SH coefficients ``coeffs`` (flat, 3 per coefficient,
+    or (K, 3)): the inverse of :func:`constant_radiance_coeffs`."""
+    return np.asarray(coeffs, np.float64).reshape(-1, 3)[0] * _C0

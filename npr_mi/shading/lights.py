@@ -260,6 +260,29 @@ def sun_light_dict(direction, irradiance, near, bbox_min, bbox_max) -> dict:
     return {"type": "point", "position": (0.5 * (lo + hi) + w * d).tolist(), "intensity": (E * d * d).tolist()}
 
 
+def fitted_lights_text(meta) -> str | None:
+    """One line describing the lights a hidden-light fit estimated (its ``meta``): the sun as a
+    direction and irradiance, or as the point light it came near as, and the ambient (the SH
+    environment's constant radiance, grey mean); None for a field fitted with known lights."""
+    meta = meta or {}
+    if not has_fitted_lights(meta):
+        return None
+    f = lambda v: ", ".join(f"{x:.3g}" for x in v)  # noqa: E731
+    parts = []
+    sun = meta.get("sun_light")
+    if isinstance(sun, dict) and sun.get("type") == "point":
+        parts.append(f"point light at ({f(sun['position'])}), intensity {np.mean(sun['intensity']):.3g}")
+    elif "sun_dir" in meta:
+        d = np.asarray(meta["sun_dir"], np.float64)
+        E = np.asarray(meta.get("sun_E", [0.0] * 3), np.float64)
+        parts.append(f"sun toward ({f(d / max(np.linalg.norm(d), 1e-12))}), irradiance {E.mean():.3g}")
+    if "env" in meta:
+        from ..field.sh import constant_radiance
+
+        parts.append(f"ambient {constant_radiance(meta['env']).mean():.3g}")
+    return "fitted lights: " + "; ".join(parts)
+
+
 def has_fitted_lights(meta) -> bool:
     """Whether a field's ``meta`` holds lights estimated by the fit (an environment or a sun)."""
     meta = meta or {}
