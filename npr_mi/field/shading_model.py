@@ -43,7 +43,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..jit import aligned, constant, safe_normalize, upload
-from ..shading.lights import MODEL_LIGHT_TYPES, SUN_NEAR_MAX, model_lights, sun_light_dict
+from ..shading.lights import MODEL_LIGHT_TYPES, SUN_NEAR_MAX, fitted_sun_light, model_lights
 from .grid import Field, cell_centers, grid_shape, ray_box
 from .normals import central_difference_normal, smoothed_normals
 from .sh import sh_count, sh_irradiance, sh_radiance
@@ -353,12 +353,8 @@ class ShadingModel:
         without a fitted sun."""
         if not self.fit_sun:
             return None
-        w = np.array(self.params["sun_dir"], np.float64)[:3]
-        w = w / max(float(np.linalg.norm(w)), 1e-12)
-        E = np.maximum(np.array(self.params["sun_E"], np.float64)[:3], 0.0)
-        u = float(np.clip(np.array(self.params["sun_near"])[0], 0.0, SUN_NEAR_MAX)) \
-            if self.sun_distance else 0.0
-        return sun_light_dict(w, E, u, self.bbox_min, self.bbox_max)
+        keys = ("sun_dir", "sun_E") + (("sun_near",) if self.sun_distance else ())
+        return fitted_sun_light({k: np.array(self.params[k]) for k in keys}, self.bbox_min, self.bbox_max)
 
     def sample(self, p, wo, active=True, normal=None, given=None):
         """σ, colour and normal of the samples at world points ``p`` seen from direction ``wo``.

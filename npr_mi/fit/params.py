@@ -17,7 +17,7 @@ from ..field.occupancy import build_occupancy
 from ..field.shading_model import LIGHT_PARAMS
 from ..field.sh import constant_radiance_coeffs
 from ..jit import upload as _upload
-from ..shading.lights import SUN_NEAR_MAX, sun_light_dict
+from ..shading.lights import fitted_sun_light
 from .config import FitConfig
 from .data import FitData, jsonable
 from .hull import density_scale, hull_density, visual_hull
@@ -308,9 +308,7 @@ def result_field(params: dict, cfg: FitConfig, data: FitData, seed: int, stats: 
         if k in params:
             meta[k] = np.asarray(params[k], np.float64).tolist()
     if "sun_near" in params:  # the fitted sun as the light it is (directional, or a point nearby)
-        meta["sun_light"] = sun_light_dict(params["sun_dir"], np.maximum(params["sun_E"], 0.0),
-                                           float(np.clip(params["sun_near"][0], 0.0, SUN_NEAR_MAX)),
-                                           data.bbox_min, data.bbox_max)
+        meta["sun_light"] = fitted_sun_light(params, data.bbox_min, data.bbox_max)
     sigma = params["sigma"][..., 0]
     derived = "filtered" if cfg.normal_filter_passes > 0 else "smoothed"  # how normal_grid made it
     if "normal" in params:  # the grid the refinement stage shaded with (learned if lr_normal > 0)

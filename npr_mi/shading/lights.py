@@ -260,6 +260,15 @@ def sun_light_dict(direction, irradiance, near, bbox_min, bbox_max) -> dict:
     return {"type": "point", "position": (0.5 * (lo + hi) + w * d).tolist(), "intensity": (E * d * d).tolist()}
 
 
+def fitted_sun_light(params, bbox_min, bbox_max) -> dict:
+    """:func:`sun_light_dict` of fitted light parameters ``params`` (``sun_dir``, ``sun_E`` and
+    optionally ``sun_near``; arrays), read as the shading model reads them: the irradiance's
+    negative part dropped, the nearness clamped to ``[0, SUN_NEAR_MAX]`` (0 without it)."""
+    vec = lambda k: np.asarray(params[k], np.float64).reshape(-1)  # noqa: E731
+    u = float(np.clip(vec("sun_near")[0], 0.0, SUN_NEAR_MAX)) if "sun_near" in params else 0.0
+    return sun_light_dict(vec("sun_dir")[:3], np.maximum(vec("sun_E")[:3], 0.0), u, bbox_min, bbox_max)
+
+
 def fitted_lights_text(meta) -> str | None:
     """One line describing the lights a hidden-light fit estimated (its ``meta``): the sun as a
     direction and irradiance, or as the point light it came near as, and the ambient (the SH
